@@ -1,0 +1,59 @@
+"""Data flows one way: a graspkit module imports only from lower layers (docs/design.md)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "graspkit"
+
+LAYERS = {
+    "errors": 0, "typed": 0, "transforms": 0, "assets": 0,
+    "robot": 1, "mesh": 1, "gripper": 1,
+    "contacts": 2, "collision": 2, "reach": 2,
+    "candidates": 3, "ik": 3, "perception": 3,
+    "quality": 4,
+    "database": 5,
+    "planner": 6,
+    "servo": 7,
+    "fallback": 8, "mission": 8, "simulator": 8,
+    "demo": 9,
+    "viz": 10, "cli": 11,
+}  # fmt: skip
+
+
+def _top(module: str) -> str:
+    return module.split(".")[1] if module.startswith("graspkit.") else ""
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.add(node.module)
+        elif isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+    return {m for m in found if m.startswith("graspkit.")}
+
+
+MODULES = sorted(p for p in PACKAGE.rglob("*.py") if p.name != "__main__.py")
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_module_imports_only_from_lower_layers(path: Path) -> None:
+    rel = path.relative_to(PACKAGE)
+    own = rel.parts[0].removesuffix(".py")
+    if own == "__init__":
+        return  # the package root re-exports lazily
+    assert own in LAYERS, f"{rel}: add the module to LAYERS in this test and docs/design.md"
+    for module in _imports(path):
+        other = _top(module)
+        if other == own:
+            continue  # siblings of a subpackage
+        assert other in LAYERS, f"{rel} imports unknown graspkit module {module}"
+        assert LAYERS[other] < LAYERS[own], (
+            f"{rel} (layer {LAYERS[own]}) imports {module} (layer {LAYERS[other]})"
+        )
