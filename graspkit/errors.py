@@ -143,3 +143,26 @@ class CollisionModelError(GraspkitError):
 
 class MissionError(GraspkitError):
     """A state machine received a signal it cannot handle in its current state."""
+
+
+class InvalidSignal(MissionError):
+    """A strict state machine received a signal its table has no transition for in this state."""
+
+    def __init__(self, machine: str, state: str, signal: str, valid: Iterable[str]) -> None:
+        self.machine = machine
+        self.state = state
+        self.signal = signal
+        self.valid = sorted(valid)
+        hint = ", ".join(self.valid) if self.valid else "none"
+        super().__init__(
+            f"{machine} machine in state {state!r} cannot take signal {signal!r}; valid signals: {hint}"
+        )
+
+
+class MeshScaleError(MeshError):
+    """A mesh's size suggests the wrong unit (millimetres read as metres); names the scale to use."""
+
+    def __init__(self, path: str | Path, extent: float, suggested_scale: float, reason: str) -> None:
+        self.extent = extent
+        self.suggested_scale = suggested_scale
+        super().__init__(path, reason)

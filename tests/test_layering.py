@@ -18,7 +18,7 @@ LAYERS = {
     "database": 5,
     "planner": 6,
     "servo": 7,
-    "fallback": 8, "mission": 8, "simulator": 8,
+    "fallback": 8, "mission": 8, "scenario": 8, "simulator": 8,
     "demo": 9,
     "viz": 10, "cli": 11,
 }  # fmt: skip
