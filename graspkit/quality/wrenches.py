@@ -1,0 +1,172 @@
+"""Primitive contact wrenches: linearised friction cones and soft-finger torsion.
+
+The symbols follow ``docs/conventions.md`` ("Grasp quality symbols"). A contact at ``p`` with
+inward unit normal ``n`` and Coulomb friction ``mu`` contributes ``m = edges`` force primitives
+
+    f_j = n + mu (cos θ_j t1 + sin θ_j t2),   θ_j = 2πj/m,
+
+with the fixed tangent frame ``t1 = normalize(n × e_k)`` (``e_k`` the coordinate axis of smallest
+``|n_k|``, the first on ties) and ``t2 = n × t1``. Every primitive has unit normal component, so
+the convex hull of all primitives bounds the *sum* of normal forces by one (the L1 grasp wrench
+space). A soft finger (``soft_mu > 0``) adds two primitives that carry a torsional moment
+``±soft_mu`` about the normal *together with* their unit normal force, the linearisation of the
+elliptic soft-finger limit surface ``|f_t|²/mu² + tau_n²/soft_mu² <= f_n²`` by its equator (the
+cone edges) and its two poles. Each primitive wrench is ``w = [f ; (p − c) × f / rho]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from graspkit.errors import ConfigError
+from graspkit.typed import FloatArray
+
+#: largest accepted deviation of a normal's length from one
+NORMAL_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True, kw_only=True)
+class QualityConfig:
+    """Contact model of the grasp wrench space.
+
+    Attributes:
+        mu: Coulomb friction coefficient [-], ``>= 0``.
+        edges: number ``m`` of friction-cone edges per contact, ``>= 3``.
+        soft_mu: torsional friction of a soft finger as a length [m]: the largest moment about the
+            normal per newton of normal force. For a circular pad of radius ``a`` pressed with
+            uniform pressure it is ``(2/3) a mu``; with a Hertzian pressure ``(3π/16) a mu``.
+            ``0`` means hard-finger point contacts.
+    """
+
+    mu: float = 0.5
+    edges: int = 8
+    soft_mu: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.mu) and self.mu >= 0.0):
+            raise ConfigError("mu", f"friction coefficient must be finite and >= 0, got {self.mu}")
+        if isinstance(self.edges, bool) or not isinstance(self.edges, (int, np.integer)):
+            raise ConfigError("edges", f"must be an integer, got {self.edges!r}")
+        if self.edges < 3:
+            raise ConfigError("edges", f"a friction cone needs at least 3 edges, got {self.edges}")
+        if not (math.isfinite(self.soft_mu) and self.soft_mu >= 0.0):
+            raise ConfigError("soft_mu", f"torsional friction [m] must be >= 0, got {self.soft_mu}")
+
+    @property
+    def primitives_per_contact(self) -> int:
+        """Number of primitive wrenches of one contact: ``edges`` (+ 2 for a soft finger)."""
+        return int(self.edges) + (2 if self.soft_mu > 0.0 else 0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form, stored in database metadata."""
+        out = asdict(self)
+        out["edges"] = int(out["edges"])
+        out["model"] = "soft_finger_elliptic_poles" if self.soft_mu > 0 else "hard_finger"
+        return out
+
+
+def tangent_frames(normals: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """The fixed orthonormal tangents ``(t1, t2)`` of unit normals ``(..., 3)``.
+
+    ``t1 = normalize(n × e_k)`` with ``e_k`` the axis of smallest ``|n_k|`` (first on ties) and
+    ``t2 = n × t1``; fixing the frame makes ε independent of how an implementation happens to turn
+    the cone polygon.
+    """
+    n = np.asarray(normals, dtype=float)
+    k = np.argmin(np.abs(n), axis=-1)
+    e = np.zeros(n.shape)
+    np.put_along_axis(e, k[..., None], 1.0, axis=-1)
+    t1 = np.cross(n, e)
+    # |n × e_k| >= sqrt(2/3) for a unit n, so the division is always safe
+    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
+    return t1, np.cross(n, t1)
+
+
+def cone_edges(normals: ArrayLike, mu: float, edges: int) -> FloatArray:
+    """Friction-cone edge forces ``(..., edges, 3)`` with unit normal component."""
+    n = np.asarray(normals, dtype=float)
+    t1, t2 = tangent_frames(n)
+    theta = 2.0 * np.pi * np.arange(edges) / edges
+    c, s = np.cos(theta), np.sin(theta)
+    return (
+        n[..., None, :]
+        + mu * c[:, None] * t1[..., None, :]
+        + mu * s[:, None] * t2[..., None, :]
+    )
+
+
+def _as_batch(points: ArrayLike, normals: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    p = np.asarray(points, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    if p.ndim == 2 and n.ndim == 2:
+        p, n = p[None], n[None]
+    if p.ndim != 3 or p.shape[-1] != 3:
+        raise ConfigError("points", f"expected shape (N, k, 3) or (k, 3), got {p.shape}")
+    if n.shape != p.shape:
+        raise ConfigError("normals", f"shape {n.shape} differs from points {p.shape}")
+    if not (np.isfinite(p).all() and np.isfinite(n).all()):
+        raise ConfigError("points", "contact points and normals must be finite")
+    length = np.linalg.norm(n, axis=-1)
+    bad = np.abs(length - 1.0) > NORMAL_TOLERANCE
+    if bad.any():
+        raise ConfigError(
+            "normals",
+            f"{int(bad.sum())} normals are not unit length (e.g. |n| = {length[bad][0]:.6g});"
+            " pass inward unit normals (-outward)",
+        )
+    return p, n
+
+
+def wrench_basis(
+    points: ArrayLike,
+    normals: ArrayLike,
+    center: ArrayLike,
+    rho: float | ArrayLike,
+    config: QualityConfig | None = None,
+) -> FloatArray:
+    """Primitive wrenches of a batch of grasps.
+
+    Args:
+        points: ``(N, k, 3)`` contact points [m] (a single grasp ``(k, 3)`` is accepted).
+        normals: ``(N, k, 3)`` **inward** unit normals.
+        center: ``(3,)`` or ``(N, 3)`` torque reference, the object's centre of mass [m].
+        rho: characteristic length [m] dividing torques, scalar or ``(N,)``.
+        config: contact model; defaults to ``QualityConfig()``.
+
+    Returns:
+        ``(N, M, 6)`` wrenches ``[f ; (p − c) × f / rho]``, contact-major: the ``P =
+        config.primitives_per_contact`` primitives of contact 0 first (its ``edges`` cone edges,
+        then for soft fingers the ``+soft_mu`` and ``−soft_mu`` torsion primitives). ``M = k P``.
+    """
+    cfg = QualityConfig() if config is None else config
+    p, n = _as_batch(points, normals)
+    N, k, _ = p.shape
+    c = np.asarray(center, dtype=float)
+    if c.shape not in ((3,), (N, 3)):
+        raise ConfigError("center", f"expected shape (3,) or ({N}, 3), got {c.shape}")
+    r = np.asarray(rho, dtype=float)
+    if r.shape not in ((), (N,)):
+        raise ConfigError("rho", f"expected a scalar or shape ({N},), got {r.shape}")
+    if not (np.isfinite(r).all() and (r > 0).all()):
+        raise ConfigError("rho", "characteristic length must be finite and > 0 [m]")
+    c = np.broadcast_to(c, (N, 3))
+    inv_rho = np.broadcast_to(1.0 / r, (N,))
+    P = cfg.primitives_per_contact
+    f = np.empty((N, k, P, 3))
+    f[:, :, : cfg.edges] = cone_edges(n, cfg.mu, cfg.edges)
+    if P > cfg.edges:
+        f[:, :, cfg.edges :] = n[:, :, None, :]
+    arm = p - c[:, None, :]
+    W = np.empty((N, k, P, 6))
+    W[..., :3] = f
+    W[..., 3:] = np.cross(arm[:, :, None, :], f) * inv_rho[:, None, None, None]
+    if P > cfg.edges:
+        tau = (cfg.soft_mu * inv_rho)[:, None, None] * n  # (N, k, 3)
+        W[:, :, cfg.edges, 3:] += tau
+        W[:, :, cfg.edges + 1, 3:] -= tau
+    return W.reshape(N, k * P, 6)
