@@ -244,7 +244,13 @@ class GlobalMachine(StateMachine):
     }
 
 
-_AIRBORNE = (UavState.TAKE_OFF, UavState.HOVER, UavState.WAYPOINT, UavState.TRACKING, UavState.LANDING)
+_AIRBORNE = (
+    UavState.TAKE_OFF,
+    UavState.HOVER,
+    UavState.WAYPOINT,
+    UavState.TRACKING,
+    UavState.LANDING,
+)
 
 
 class UavMachine(StateMachine):
@@ -266,7 +272,9 @@ class UavMachine(StateMachine):
         (UavState.TRACKING, Signal.NEAR): UavState.TRACKING,
         **_from((UavState.TRACKING,), Signal.LOST, UavState.HOVER),
         (UavState.TRACKING, Signal.GRASPED): UavState.HOVER,
-        **_from((UavState.HOVER, UavState.WAYPOINT, UavState.TRACKING), Signal.LAND, UavState.LANDING),
+        **_from(
+            (UavState.HOVER, UavState.WAYPOINT, UavState.TRACKING), Signal.LAND, UavState.LANDING
+        ),
         (UavState.LANDING, Signal.LANDED): UavState.IDLE,
         **_from(_AIRBORNE, Signal.HOVER, UavState.HOVER),
     }
@@ -298,7 +306,11 @@ class VisionMachine(StateMachine):
         (VisionState.SEARCHING, Signal.FOUND): VisionState.FOUND,
         (VisionState.FOUND, Signal.LOST): VisionState.LOST,
         (VisionState.LOST, Signal.FOUND): VisionState.FOUND,
-        **_from((VisionState.SEARCHING, VisionState.FOUND, VisionState.LOST), Signal.STOP, VisionState.IDLE),
+        **_from(
+            (VisionState.SEARCHING, VisionState.FOUND, VisionState.LOST),
+            Signal.STOP,
+            VisionState.IDLE,
+        ),
     }
 
 
@@ -323,7 +335,11 @@ class PlannerMachine(StateMachine):
         (PlannerState.APPROACHING, Signal.IN_APPROACH): PlannerState.GRASPING,
         (PlannerState.GRASPING, Signal.GRASPED): PlannerState.DONE,
         **_from(_PLANNER_ACTIVE, Signal.LOST, PlannerState.SERVOING),
-        **_from((PlannerState.APPROACHING, PlannerState.GRASPING), Signal.UNREACHABLE, PlannerState.SERVOING),
+        **_from(
+            (PlannerState.APPROACHING, PlannerState.GRASPING),
+            Signal.UNREACHABLE,
+            PlannerState.SERVOING,
+        ),
         **_from((PlannerState.COMPUTING_GRASPS, *_PLANNER_ACTIVE), Signal.STOP, PlannerState.IDLE),
     }
 
@@ -565,7 +581,9 @@ class Mission:
             if tr.accepted:
                 self._after(tr)
                 for target, sig in REACTIONS.get((name, signal), ()):
-                    todo.append((target, sig, self.config.waypoint if sig is Signal.APPROACHING else None))
+                    todo.append(
+                        (target, sig, self.config.waypoint if sig is Signal.APPROACHING else None)
+                    )
         return out
 
     def _after(self, tr: Transition) -> None:
@@ -580,7 +598,10 @@ class Mission:
                 self._near = False  # a fresh track needs a fresh `near`
         if tr.machine == "arms" and tr.signal is Signal.RESET:
             # resume tracking after an e-stop if the object is still in view
-            if self.vision.state is VisionState.FOUND and self.global_.state is GlobalState.GRASPING:
+            if (
+                self.vision.state is VisionState.FOUND
+                and self.global_.state is GlobalState.GRASPING
+            ):
                 self._pending_resume = True
 
     def _forward_near(self, t: float) -> list[Transition]:
@@ -625,7 +646,15 @@ def mission_tables_markdown() -> str:
     parts = [_machine_markdown(cls) for cls in MACHINES]
     parts += ["### routing of external signals", "", "| signal | delivered to |", "|---|---|"]
     parts += [f"| `{s.value}` | {', '.join(f'`{m}`' for m in ms)} |" for s, ms in ROUTES.items()]
-    parts += ["", "### reactions", "", "| when | accepts | the coordinator sends |", "|---|---|---|"]
+    parts += [
+        "",
+        "### reactions",
+        "",
+        "| when | accepts | the coordinator sends |",
+        "|---|---|---|",
+    ]
     for (m, s), sends in REACTIONS.items():
-        parts.append(f"| `{m}` | `{s.value}` | {', '.join(f'`{t}`: `{g.value}`' for t, g in sends)} |")
+        parts.append(
+            f"| `{m}` | `{s.value}` | {', '.join(f'`{t}`: `{g.value}`' for t, g in sends)} |"
+        )
     return "\n".join(parts) + "\n"
