@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from graspkit.errors import ConfigError, InvalidSignal
+from graspkit.errors import ConfigError, InvalidSignal, UnknownNameError
 from graspkit.typed import FloatArray
 
 
@@ -148,9 +148,14 @@ class StateMachine:
     initial: ClassVar[Enum]
     table: ClassVar[Table]
 
-    def __init__(self, *, strict: bool = False) -> None:
+    def __init__(self, *, strict: bool = False, state: Enum | str | None = None) -> None:
+        """Start in ``initial``, or in ``state`` (to resume a mission or test one row)."""
         self.strict = strict
-        self._state: Enum = self.initial
+        kind = type(self.initial)
+        try:
+            self._state: Enum = self.initial if state is None else kind(state)
+        except ValueError:
+            raise UnknownNameError(f"{self.name} state", str(state), (s.value for s in kind)) from None
         self._t = -np.inf
         self._history: list[Transition] = []
 
@@ -279,8 +284,8 @@ class UavMachine(StateMachine):
         **_from(_AIRBORNE, Signal.HOVER, UavState.HOVER),
     }
 
-    def __init__(self, *, strict: bool = False) -> None:
-        super().__init__(strict=strict)
+    def __init__(self, *, strict: bool = False, state: Enum | str | None = None) -> None:
+        super().__init__(strict=strict, state=state)
         self.waypoint: FloatArray | None = None
 
     def _on_accept(self, signal: Signal, payload: Any) -> None:
