@@ -1,0 +1,244 @@
+"""Build a grasp database: contacts → candidates → quality, and the metadata that describes it.
+
+The quality model of a single parallel gripper is the soft-finger one by default: two hard point
+contacts can never resist a torque about the line joining them, so they are never in force
+closure. The torsional friction ``soft_mu`` is a length (the largest moment about the normal per
+newton of normal force, ``docs/conventions.md``); by default it is that of a circular contact
+patch of radius :data:`DEFAULT_PAD_RADIUS` under uniform pressure, ``(2/3) a μ``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import hashlib
+import json
+import time
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from graspkit import __version__
+from graspkit.database.format import FORMAT_VERSION
+from graspkit.database.grasp_database import GraspDatabase
+from graspkit.errors import ConfigError
+from graspkit.typed import FloatArray
+
+if TYPE_CHECKING:
+    from graspkit.candidates import GraspCandidates
+    from graspkit.contacts import ContactPairs
+    from graspkit.gripper import Gripper
+    from graspkit.mesh import ObjectMesh
+    from graspkit.quality import GraspQuality
+
+#: Radius [m] of the finger-pad contact patch the default torsional friction assumes.
+DEFAULT_PAD_RADIUS = 0.005
+#: Density [kg/m³] of the object mass stored in the metadata (the aerial task metric needs one).
+DEFAULT_DENSITY = 1000.0
+#: Bumped whenever the pipeline's output for the same parameters changes (invalidates caches).
+BUILD_REVISION = 1
+#: Candidates scored per call, so the quality stage can show progress.
+QUALITY_CHUNK = 4096
+
+
+def default_soft_mu(mu: float, pad_radius: float = DEFAULT_PAD_RADIUS) -> float:
+    """Torsional friction [m] of a circular patch of radius ``pad_radius`` under uniform pressure."""
+    return 2.0 / 3.0 * pad_radius * mu
+
+
+def build_params(
+    gripper: Gripper,
+    resolution: float,
+    *,
+    mu: float,
+    edges: int,
+    soft_mu: float | None,
+    n_roll: int,
+    directions: FloatArray | int | None,
+) -> dict[str, Any]:
+    """Every input that changes a build's output, as plain JSON (the cache key is its hash)."""
+    if not (isinstance(resolution, (int, float)) and resolution > 0):
+        raise ConfigError("resolution", f"must be a positive length [m], got {resolution!r}")
+    if isinstance(n_roll, bool) or not isinstance(n_roll, (int, np.integer)) or n_roll < 1:
+        raise ConfigError("n_roll", f"must be an integer >= 1, got {n_roll!r}")
+    if directions is None or isinstance(directions, (int, np.integer)):
+        dirs: Any = int(directions or 0)
+    else:
+        d = np.asarray(directions, dtype=float)
+        if d.ndim != 2 or d.shape[1] != 3:
+            raise ConfigError("directions", f"expected (d, 3) unit vectors or a count, got shape {d.shape}")
+        dirs = d.tolist()
+    geometry = {k: v for k, v in gripper.to_dict().items() if k != "description"}
+    return {
+        "format_version": FORMAT_VERSION,
+        "build_revision": BUILD_REVISION,
+        "gripper": geometry,
+        "resolution": float(resolution),
+        "mu": float(mu),
+        "edges": int(edges),
+        "soft_mu": float(default_soft_mu(mu) if soft_mu is None else soft_mu),
+        "n_roll": int(n_roll),
+        "directions": dirs,
+    }
+
+
+def build_key(params: Mapping[str, Any]) -> str:
+    """sha256 hex digest of the canonical JSON of :func:`build_params`."""
+    return hashlib.sha256(json.dumps(params, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _stats(obj: Any) -> dict[str, Any]:
+    stats = getattr(obj, "stats", None)
+    if stats is None:
+        return {}
+    if dataclasses.is_dataclass(stats) and not isinstance(stats, type):
+        raw = dataclasses.asdict(stats)
+    else:
+        raw = dict(stats._asdict())
+    return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in raw.items()}
+
+
+def build_database(
+    mesh: ObjectMesh,
+    gripper: Gripper,
+    resolution: float = 0.015,
+    *,
+    mu: float = 0.5,
+    edges: int = 8,
+    soft_mu: float | None = None,
+    n_roll: int = 8,
+    directions: FloatArray | int | None = None,
+    progress: bool = False,
+) -> GraspDatabase:
+    """Run the pipeline on ``mesh`` (see :meth:`GraspDatabase.build` for the arguments)."""
+    from tqdm.auto import tqdm
+
+    from graspkit.candidates import generate_candidates
+    from graspkit.contacts import generate_contacts
+    from graspkit.quality import QualityConfig
+
+    params = build_params(
+        gripper, resolution, mu=mu, edges=edges, soft_mu=soft_mu, n_roll=n_roll, directions=directions
+    )
+    config = QualityConfig(mu=params["mu"], edges=params["edges"], soft_mu=params["soft_mu"])
+    extra = params["directions"]
+    seconds: dict[str, float] = {}
+    start = time.perf_counter()
+    with tqdm(total=3, desc=f"{mesh.name}: contacts", unit="stage", disable=not progress, leave=False) as bar:
+        pairs = generate_contacts(
+            mesh, params["resolution"], directions=None if isinstance(extra, int) else np.array(extra),
+            n_directions=extra if isinstance(extra, int) else 0, max_width=gripper.max_aperture,
+        )  # fmt: skip
+        seconds["contacts"] = time.perf_counter() - start
+        bar.set_description(f"{mesh.name}: candidates")
+        bar.update()
+        candidates = generate_candidates(mesh, pairs, gripper, mu=params["mu"], n_roll=params["n_roll"])
+        seconds["candidates"] = time.perf_counter() - start - seconds["contacts"]
+        bar.set_description(f"{mesh.name}: quality")
+        bar.update()
+        quality = _score(candidates, mesh, config, progress)
+        seconds["quality"] = time.perf_counter() - start - seconds["contacts"] - seconds["candidates"]
+        bar.update()
+    seconds["total"] = time.perf_counter() - start
+    meta = _metadata(mesh, gripper, params, config, pairs, candidates)
+    meta["build_seconds"] = {k: round(v, 6) for k, v in seconds.items()}
+    return GraspDatabase.from_results(pairs, candidates, quality, meta)
+
+
+def _score(candidates: GraspCandidates, mesh: ObjectMesh, config: Any, progress: bool) -> GraspQuality:
+    """Quality of every candidate, in chunks so a progress bar can follow (results are per grasp)."""
+    from tqdm.auto import tqdm
+
+    from graspkit.quality import GraspQuality, evaluate_grasps
+
+    n = len(candidates.width)
+    parts = []
+    with tqdm(total=n, desc=f"{mesh.name}: quality", unit="grasp", disable=not progress, leave=False) as bar:
+        for lo in range(0, max(n, 1), QUALITY_CHUNK):
+            sl = slice(lo, min(n, lo + QUALITY_CHUNK))
+            parts.append(
+                evaluate_grasps(
+                    candidates.points[sl], -candidates.normals[sl], mesh.center_of_mass, mesh.rho, config,
+                    mass=mesh.mass(DEFAULT_DENSITY),
+                )  # fmt: skip
+            )
+            bar.update(sl.stop - sl.start)
+    return GraspQuality(
+        **{f: np.concatenate([getattr(q, f) for q in parts]) for f in ("force_closure", "ferrari_canny", "volume", "task")}
+    )
+
+
+def _metadata(
+    mesh: ObjectMesh, gripper: Gripper, params: dict[str, Any], config: Any, pairs: ContactPairs, candidates: GraspCandidates
+) -> dict[str, Any]:
+    """The metadata block of a fresh build (see ``docs/db_format.md`` for every key)."""
+    model = config.to_dict()
+    model.update(
+        torque_scale="rho", torque_origin="center_of_mass",
+        pad_radius=DEFAULT_PAD_RADIUS if model["soft_mu"] == default_soft_mu(model["mu"]) else None,
+        task_set="aerial_task_wrenches(mass, center_of_mass, rho)",
+    )  # fmt: skip
+    return {
+        "format_version": FORMAT_VERSION,
+        "graspkit_version": __version__,
+        "created": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "units": {"length": "m", "angle": "rad", "mass": "kg", "force": "N"},
+        "mesh_sha256": mesh.sha256,
+        "mesh_name": mesh.name,
+        "mesh_file": None if mesh.path is None else mesh.path.name,
+        "center_of_mass": [float(x) for x in mesh.center_of_mass],
+        "rho": float(mesh.rho),
+        "mass": float(mesh.mass(DEFAULT_DENSITY)),
+        "density": DEFAULT_DENSITY,
+        "resolution": params["resolution"],
+        "directions": np.asarray(pairs.directions, dtype=float).tolist(),
+        "gripper": gripper.to_dict(),
+        "mu": params["mu"],
+        "edges": params["edges"],
+        "soft_mu": params["soft_mu"],
+        "n_roll": params["n_roll"],
+        "quality_model": model,
+        "contact_stats": _stats(pairs),
+        "candidate_stats": _stats(candidates),
+        "build_params": params,
+        "build_key": build_key(params),
+    }
+
+
+# --- columns -> pipeline objects (used by GraspDatabase's lazy properties) -----------------------
+
+
+def pairs_from_columns(meta: Mapping[str, Any], columns: Mapping[str, np.ndarray]) -> ContactPairs:
+    """The ``ContactPairs`` of a database (arrays are the database's read-only views)."""
+    from graspkit.contacts import ContactPairs, ContactStats
+
+    directions = np.array(meta.get("directions", np.zeros((0, 3))), dtype=float).reshape(-1, 3)
+    directions.flags.writeable = False
+    stats = meta.get("contact_stats") or {}
+    return ContactPairs(
+        points=columns["pairs/points"], normals=columns["pairs/normals"], width=columns["pairs/width"],
+        ray_index=columns["pairs/ray_index"], folds=columns["pairs/folds"], directions=directions,
+        resolution=float(meta.get("resolution", np.nan)),
+        stats=ContactStats(**{f.name: stats.get(f.name, -1) for f in dataclasses.fields(ContactStats)}),
+    )  # fmt: skip
+
+
+def candidates_from_columns(meta: Mapping[str, Any], columns: Mapping[str, np.ndarray]) -> GraspCandidates:
+    """The ``GraspCandidates`` of a database (object frame)."""
+    from graspkit.candidates import CandidateStats, GraspCandidates
+
+    stats = meta.get("candidate_stats") or {}
+    return GraspCandidates(
+        T_object_tcp=columns["candidates/T_object_tcp"], width=columns["candidates/width"],
+        pair_index=columns["candidates/pair_index"], roll=columns["candidates/roll"],
+        points=columns["candidates/points"], normals=columns["candidates/normals"],
+        stats=CandidateStats(**{f.name: stats.get(f.name, -1) for f in dataclasses.fields(CandidateStats)}),
+    )  # fmt: skip
+
+
+def quality_from_columns(meta: Mapping[str, Any], columns: Mapping[str, np.ndarray]) -> GraspQuality:
+    """The ``GraspQuality`` of a database."""
+    from graspkit.quality import GraspQuality
+
+    return GraspQuality(**{f: columns[f"quality/{f}"] for f in ("force_closure", "ferrari_canny", "volume", "task")})

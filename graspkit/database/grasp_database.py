@@ -1,0 +1,387 @@
+"""``GraspDatabase``: the contacts, candidates and quality of one object, saved once, loaded fast.
+
+The paper stores the untransformed contact points in a binary file so that a later mission with
+the same object never repeats the ray tracing (§4.1). A database holds everything in the object
+frame: the contact pairs, the gripper poses built on them (``T_object_tcp``) and the quality of
+each pose. :meth:`GraspDatabase.transformed` moves them into any frame in one vectorised step.
+
+Internally a database is its metadata plus a dict of read-only columns (the file's sections, see
+:mod:`graspkit.database.format`); the ``pairs``, ``candidates`` and ``quality`` objects are made
+from the columns the first time they are asked for, so loading a memory-mapped file costs only
+its checksums.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from graspkit.database import format as fmt
+from graspkit.errors import ConfigError, CorruptDatabase, MeshMismatch, UnknownNameError
+from graspkit.typed import BoolArray, FloatArray, IntArray, Transform
+
+if TYPE_CHECKING:
+    from graspkit.candidates import GraspCandidates
+    from graspkit.contacts import ContactPairs
+    from graspkit.gripper import Gripper
+    from graspkit.mesh import ObjectMesh
+    from graspkit.quality import GraspQuality
+
+#: Quality columns :meth:`GraspDatabase.top` can rank by (all "higher is better").
+METRICS = ("ferrari_canny", "task", "volume")
+#: Metadata keys that change from one build of the same content to the next.
+VOLATILE_META_KEYS = frozenset({"created", "build_seconds"})
+
+
+@dataclass(frozen=True, kw_only=True)
+class TransformedGrasps:
+    """Grasp candidates expressed in another frame (result of :meth:`GraspDatabase.transformed`).
+
+    Attributes:
+        T_frame_tcp: (N, 4, 4) TCP poses in the new frame.
+        points: (N, 2, 3) contact points in the new frame [m].
+        normals: (N, 2, 3) outward contact normals in the new frame (unit).
+        width: (N,) grasp widths [m] (frame independent).
+        index: (N,) row of each grasp in the database it came from.
+    """
+
+    T_frame_tcp: Transform
+    points: FloatArray
+    normals: FloatArray
+    width: FloatArray
+    index: IntArray
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+class GraspDatabase:
+    """The grasp database of one object: contact pairs, candidates and their quality.
+
+    Make one with :meth:`build` (runs the pipeline), :meth:`load` (memory-maps a ``.gkdb`` file)
+    or :func:`graspkit.database.cached` (loads when a matching database exists, builds otherwise).
+
+    Attributes:
+        meta: metadata dict (see ``docs/db_format.md``): versions, mesh sha256 and file, units,
+            resolution, ray directions, gripper, quality model (μ, cone edges, soft-finger μ_s,
+            torque scale ρ), object centre of mass, ρ and mass, counts, stage statistics.
+        columns: name -> read-only array, the file's sections (``"candidates/T_object_tcp"``, ...).
+        path: the file this database was loaded from, or ``None``.
+    """
+
+    def __init__(self, meta: Mapping[str, Any], columns: Mapping[str, np.ndarray], *, path: str | Path | None = None) -> None:
+        self.path = None if path is None else Path(path)
+        where = str(path) if path is not None else "<memory>"
+        self.meta: dict[str, Any] = copy.deepcopy(dict(meta))
+        # schema dtypes in memory too, so a built and a loaded database are byte-identical
+        self.columns: dict[str, np.ndarray] = {
+            name: a if not a.flags.writeable else _readonly(a.copy())
+            for name, a in fmt.prepare_columns(columns).items()
+        }
+        _check_consistency(self.meta, self.columns, where)
+
+    # --- construction -----------------------------------------------------------------------
+
+    @classmethod
+    def from_results(
+        cls,
+        pairs: ContactPairs,
+        candidates: GraspCandidates,
+        quality: GraspQuality,
+        meta: Mapping[str, Any],
+    ) -> GraspDatabase:
+        """A database from pipeline results (object frame) and metadata; counts are filled in."""
+        columns = _columns_from_results(pairs, candidates, quality)
+        meta = dict(meta)
+        meta["counts"] = _counts(columns)
+        db = cls(meta, columns)
+        db.__dict__.update(pairs=pairs, candidates=candidates, quality=quality)  # reuse, no rebuild
+        return db
+
+    @classmethod
+    def build(
+        cls,
+        mesh: ObjectMesh,
+        gripper: Gripper,
+        resolution: float = 0.015,
+        *,
+        mu: float = 0.5,
+        edges: int = 8,
+        soft_mu: float | None = None,
+        n_roll: int = 8,
+        directions: FloatArray | int | None = None,
+        progress: bool = False,
+    ) -> GraspDatabase:
+        """Run contacts → candidates → quality on ``mesh`` for ``gripper`` (see ``build.py``).
+
+        Args:
+            mesh: the object.
+            gripper: the gripper whose candidates are generated and scored.
+            resolution: ray grid spacing [m].
+            mu: Coulomb friction coefficient of the finger pads.
+            edges: friction-cone edges of the linearised cone.
+            soft_mu: torsional friction of the soft-finger model (see ``build.DEFAULT_SOFT_MU``);
+                ``0`` scores hard point contacts (never force closure with two fingers).
+            n_roll: gripper poses per contact pair, turned about the closing line.
+            directions: extra ray directions, ``(d, 3)`` unit vectors or a count spread over the
+                sphere; ``None`` for the three box axes only.
+            progress: show a tqdm bar per stage.
+        """
+        from graspkit.database.build import build_database
+
+        return build_database(
+            mesh, gripper, resolution, mu=mu, edges=edges, soft_mu=soft_mu, n_roll=n_roll,
+            directions=directions, progress=progress,
+        )  # fmt: skip
+
+    @classmethod
+    def load(cls, path: str | Path, *, mesh: ObjectMesh | None = None, verify: bool = True) -> GraspDatabase:
+        """Memory-map a database file; its arrays are read-only views of the file.
+
+        Args:
+            path: the ``.gkdb`` file.
+            mesh: if given, the database must have been built for this geometry.
+            verify: check the section checksums (header, metadata and table always are).
+
+        Raises:
+            DatabaseError: the specific subclass for bad magic, truncation, checksum mismatch,
+                unsupported version, inconsistent structure or (``mesh`` given) another mesh.
+        """
+        meta, columns = fmt.read_file(path, verify=verify)
+        db = cls(meta, columns, path=path)
+        if mesh is not None:
+            db.check_mesh(mesh)
+        return db
+
+    @classmethod
+    def from_bytes(cls, data: fmt.Buffer, *, where: str = "<bytes>") -> GraspDatabase:
+        """A database from the bytes of a file (views of ``data``, no copy)."""
+        meta, columns = fmt.decode(data, where)
+        return cls(meta, columns, path=None if where == "<bytes>" else where)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the database atomically (temp file, fsync, rename, fsync dir); returns the path."""
+        fmt.write_file(path, self.meta, self.columns)
+        return Path(path)
+
+    def to_bytes(self) -> bytes:
+        """The file's bytes."""
+        return fmt.to_bytes(self.meta, self.columns)
+
+    # --- identity ---------------------------------------------------------------------------
+
+    @property
+    def mesh_sha256(self) -> str:
+        """sha256 of the geometry this database was built for."""
+        return str(self.meta["mesh_sha256"])
+
+    def check_mesh(self, mesh: ObjectMesh) -> None:
+        """Raise :class:`MeshMismatch` unless ``mesh`` has the geometry this database was built for."""
+        if mesh.sha256 != self.mesh_sha256:
+            where = str(self.path) if self.path else "<memory>"
+            raise MeshMismatch(
+                where, f"built for mesh sha256 {self.mesh_sha256} ({self.meta.get('mesh_file')}), "
+                f"given mesh {mesh.name!r} has sha256 {mesh.sha256}",
+            )  # fmt: skip
+
+    def content_hash(self) -> str:
+        """sha256 over the metadata (minus creation time and timings) and every column's bytes.
+
+        Two builds with the same inputs give the same hash (the build is deterministic).
+        """
+        import hashlib
+        import json
+
+        h = hashlib.sha256()
+        stable = {k: v for k, v in self.meta.items() if k not in VOLATILE_META_KEYS}
+        h.update(json.dumps(stable, sort_keys=True, separators=(",", ":")).encode())
+        for name in fmt.SCHEMA:
+            a = np.ascontiguousarray(self.columns[name])
+            h.update(name.encode())
+            h.update(a.data.cast("B") if a.nbytes else b"")
+        return h.hexdigest()
+
+    def __len__(self) -> int:
+        return len(self.columns["candidates/width"])
+
+    def __repr__(self) -> str:
+        return (
+            f"GraspDatabase({self.meta.get('mesh_name', '?')!r}, pairs={self.n_pairs}, "
+            f"candidates={len(self)}, force_closure={int(np.count_nonzero(self.force_closure))})"
+        )
+
+    # --- columns as numpy -------------------------------------------------------------------
+
+    @property
+    def n_pairs(self) -> int:
+        """Number of contact pairs."""
+        return len(self.columns["pairs/width"])
+
+    @property
+    def T_object_tcp(self) -> Transform:
+        """(N, 4, 4) candidate TCP poses in the object frame."""
+        return self.columns["candidates/T_object_tcp"]
+
+    @property
+    def force_closure(self) -> BoolArray:
+        """(N,) whether each candidate is in force closure."""
+        return self.columns["quality/force_closure"]
+
+    def metric(self, name: str) -> FloatArray:
+        """(N,) quality column ``ferrari_canny``, ``task`` or ``volume``."""
+        if name not in METRICS:
+            raise UnknownNameError("metric", name, METRICS)
+        return self.columns[f"quality/{name}"]
+
+    # --- domain objects (made on first use) -------------------------------------------------
+
+    @cached_property
+    def pairs(self) -> ContactPairs:
+        """The contact pairs (object frame, outward normals)."""
+        from graspkit.database.build import pairs_from_columns
+
+        return pairs_from_columns(self.meta, self.columns)
+
+    @cached_property
+    def candidates(self) -> GraspCandidates:
+        """The gripper candidates (object frame)."""
+        from graspkit.database.build import candidates_from_columns
+
+        return candidates_from_columns(self.meta, self.columns)
+
+    @cached_property
+    def quality(self) -> GraspQuality:
+        """The quality of each candidate with this database's quality model."""
+        from graspkit.database.build import quality_from_columns
+
+        return quality_from_columns(self.meta, self.columns)
+
+    # --- queries ----------------------------------------------------------------------------
+
+    def ranking(self, metric: str = "ferrari_canny") -> IntArray:
+        """Candidate rows best first: force closure first, then ``metric`` descending (NaN last),
+        then row order (a stable, deterministic tie-break)."""
+        values = self.metric(metric)
+        key = np.where(np.isnan(values), np.inf, -values)
+        return np.lexsort((np.arange(len(self)), key, ~self.force_closure))
+
+    def top(self, k: int, metric: str = "ferrari_canny") -> GraspDatabase:
+        """The ``k`` best candidates (see :meth:`ranking`), best first, as a smaller database."""
+        if k < 0:
+            raise ConfigError("k", f"must be >= 0, got {k}")
+        return self.subset(self.ranking(metric)[:k])
+
+    def filter(
+        self,
+        *,
+        force_closure: bool | None = None,
+        min_ferrari_canny: float | None = None,
+        min_task: float | None = None,
+        min_volume: float | None = None,
+        width: tuple[float, float] | None = None,
+        mask: BoolArray | None = None,
+    ) -> GraspDatabase:
+        """The candidates that pass every given condition, in their original order.
+
+        Args:
+            force_closure: keep only those with (``True``) or without (``False``) force closure.
+            min_ferrari_canny: keep ε >= this.
+            min_task: keep task metric >= this.
+            min_volume: keep wrench-space volume >= this.
+            width: ``(lo, hi)`` grasp width range [m], inclusive.
+            mask: (N,) bool, an extra condition of the caller's.
+        """
+        keep = np.ones(len(self), dtype=bool)
+        if force_closure is not None:
+            keep &= self.force_closure == bool(force_closure)
+        for name, bound in (("ferrari_canny", min_ferrari_canny), ("task", min_task), ("volume", min_volume)):
+            if bound is not None:
+                keep &= self.metric(name) >= bound
+        if width is not None:
+            lo, hi = width
+            w = self.columns["candidates/width"]
+            keep &= (w >= lo) & (w <= hi)
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.shape != (len(self),) or mask.dtype != bool:
+                raise ConfigError("mask", f"expected ({len(self)},) bool, got {mask.shape} {mask.dtype}")
+            keep &= mask
+        return self.subset(np.flatnonzero(keep))
+
+    def subset(self, index: IntArray) -> GraspDatabase:
+        """A database with the candidate rows ``index`` (in that order); the pairs are kept whole."""
+        index = np.asarray(index, dtype=np.int64)
+        if index.ndim != 1 or (len(index) and (index.min() < -len(self) or index.max() >= len(self))):
+            raise ConfigError("index", f"expected 1-D rows in [0, {len(self)}), got shape {index.shape}")
+        columns = {
+            name: a if name.startswith("pairs/") else a[index] for name, a in self.columns.items()
+        }  # fmt: skip
+        meta = copy.deepcopy(self.meta)
+        meta["counts"] = _counts(columns)
+        return GraspDatabase(meta, columns, path=None)
+
+    def transformed(self, T_frame_object: Transform) -> TransformedGrasps:
+        """Every candidate's TCP pose, contacts and normals in another frame, in one vectorised step.
+
+        Args:
+            T_frame_object: (4, 4) rigid pose of the object in the target frame (e.g. ``T_body_object``).
+        """
+        T = np.asarray(T_frame_object, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ConfigError("T_frame_object", f"expected a finite (4, 4) transform, got shape {T.shape}")
+        R, p = T[:3, :3], T[:3, 3]
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or not np.allclose(T[3], [0, 0, 0, 1]):
+            raise ConfigError("T_frame_object", "not a rigid transform (rotation not orthonormal)")
+        poses = np.matmul(T, self.columns["candidates/T_object_tcp"])
+        points = self.columns["candidates/points"] @ R.T + p
+        normals = self.columns["candidates/normals"] @ R.T
+        return TransformedGrasps(
+            T_frame_tcp=_readonly(poses), points=_readonly(points), normals=_readonly(normals),
+            width=self.columns["candidates/width"], index=_readonly(np.arange(len(self))),
+        )  # fmt: skip
+
+
+def _counts(columns: Mapping[str, np.ndarray]) -> dict[str, int]:
+    return {
+        "pairs": len(columns["pairs/width"]),
+        "candidates": len(columns["candidates/width"]),
+        "force_closure": int(np.count_nonzero(columns["quality/force_closure"])),
+    }
+
+
+def _check_consistency(meta: dict[str, Any], columns: Mapping[str, np.ndarray], where: str) -> None:
+    """Cross-section checks the byte layout cannot make: counts, pair indices, required keys."""
+    if len(columns["candidates/width"]) != len(columns["quality/force_closure"]):
+        raise CorruptDatabase(
+            where, f"{len(columns['candidates/width'])} candidates but "
+            f"{len(columns['quality/force_closure'])} quality rows",
+        )  # fmt: skip
+    if not isinstance(meta.get("mesh_sha256"), str):
+        raise CorruptDatabase(where, "metadata has no 'mesh_sha256' string")
+    counts = _counts(columns)
+    if meta.get("counts") != counts:
+        raise CorruptDatabase(where, f"metadata counts {meta.get('counts')}, sections hold {counts}")
+    index = columns["candidates/pair_index"]
+    if len(index) and (int(index.min()) < 0 or int(index.max()) >= counts["pairs"]):
+        raise CorruptDatabase(
+            where, f"candidate pair_index in [{int(index.min())}, {int(index.max())}], "
+            f"only {counts['pairs']} pairs",
+        )  # fmt: skip
+
+
+def _columns_from_results(pairs: Any, candidates: Any, quality: Any) -> dict[str, np.ndarray]:
+    """Columns of :data:`~graspkit.database.format.SCHEMA` from the pipeline's result objects."""
+    source = {"pairs": pairs, "candidates": candidates, "quality": quality}
+    columns = {}
+    for name in fmt.SCHEMA:
+        group, field = name.split("/")
+        columns[name] = np.asarray(getattr(source[group], field))
+    return columns
