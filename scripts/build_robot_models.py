@@ -192,7 +192,8 @@ def collision_pieces(name: str, mesh: trimesh.Trimesh, cache: dict[str, Any], fo
 
 
 def fmt(values: Any) -> str:
-    return " ".join(f"{float(v):.9g}" for v in np.atleast_1d(values))
+    # 15 digits keep rpy = pi/2 exact to 1e-15; rounding at 1e-12 m drops float noise like -1e-17
+    return " ".join(f"{float(np.round(v, 12)) + 0.0:.15g}" for v in np.atleast_1d(values))
 
 
 def origin(parent: ET.Element, xyz: Any = (0, 0, 0), rpy: Any = (0, 0, 0)) -> None:

@@ -3,7 +3,7 @@
 <robot name="aerial_dual_arm_4dof">
   <link name="body">
     <inertial>
-      <origin xyz="0.000374513489 -1.38777878e-17 0.0268584821" rpy="0 0 0" />
+      <origin xyz="0.000374513489 0 0.026858482128" rpy="0 0 0" />
       <mass value="2.414" />
       <inertia ixx="0.144786727" ixy="4.04784447e-10" ixz="6.83557802e-05" iyy="0.145093555" iyz="1.2351322e-19" izz="0.287097292" />
     </inertial>
@@ -143,25 +143,25 @@
     </collision>
   </link>
   <joint name="camera_joint" type="fixed">
-    <origin xyz="0.1 0 -0.1" rpy="0 1.04719755 0" />
+    <origin xyz="0.1 0 -0.1" rpy="0 1.047197551197 0" />
     <parent link="body" />
     <child link="camera_link" />
   </joint>
   <link name="camera_color_optical_frame" />
   <joint name="camera_color_optical_joint" type="fixed">
-    <origin xyz="0 0 0" rpy="-1.57079633 0 -1.57079633" />
+    <origin xyz="0 0 0" rpy="-1.570796326795 0 -1.570796326795" />
     <parent link="camera_link" />
     <child link="camera_color_optical_frame" />
   </joint>
   <link name="left_mount" />
   <joint name="left_mount_joint" type="fixed">
-    <origin xyz="0 0.1525 -0.04" rpy="0 3.14159265 0" />
+    <origin xyz="0 0.1525 -0.04" rpy="0 3.14159265359 0" />
     <parent link="body" />
     <child link="left_mount" />
   </joint>
   <link name="left_link_1">
     <inertial>
-      <origin xyz="9.44630474e-20 -3.7785219e-19 -0.00129287817" rpy="0 0 0" />
+      <origin xyz="0 0 -0.001292878165" rpy="0 0 0" />
       <mass value="0.12" />
       <inertia ixx="0.000112465655" ixy="-4.43716549e-17" ixz="-1.62017871e-22" iyy="0.000107389943" iyz="2.2298777e-22" izz="3.84048479e-05" />
     </inertial>
@@ -205,7 +205,7 @@
   </joint>
   <link name="left_link_2">
     <inertial>
-      <origin xyz="0 1.96549022e-19 0.0939150301" rpy="0 0 0" />
+      <origin xyz="0 0 0.09391503015" rpy="0 0 0" />
       <mass value="0.15" />
       <inertia ixx="0.000395549954" ixy="-1.66492234e-22" ixz="-8.63740819e-22" iyy="0.000389965492" iyz="2.92318455e-22" izz="3.08223489e-05" />
     </inertial>
@@ -255,7 +255,7 @@
   </joint>
   <link name="left_link_3">
     <inertial>
-      <origin xyz="-2.89394703e-19 0 0.0334284875" rpy="0 0 0" />
+      <origin xyz="0 0 0.033428487516" rpy="0 0 0" />
       <mass value="0.09" />
       <inertia ixx="3.37032441e-05" ixy="-1.6278452e-22" ixz="2.36272272e-22" iyy="3.37032441e-05" iyz="-8.13922601e-23" izz="1.55223062e-05" />
     </inertial>
@@ -293,7 +293,7 @@
   </joint>
   <link name="left_link_4">
     <inertial>
-      <origin xyz="-1.01583044e-18 7.71599588e-19 0.01" rpy="0 0 0" />
+      <origin xyz="0 0 0.01" rpy="0 0 0" />
       <mass value="0.052" />
       <inertia ixx="6.90002782e-06" ixy="-7.17706292e-23" ixz="5.74165034e-23" iyy="6.90002782e-06" iyz="-2.48814193e-23" izz="1.0333389e-05" />
     </inertial>
@@ -319,7 +319,7 @@
   </joint>
   <link name="left_gripper">
     <inertial>
-      <origin xyz="0 -7.36550389e-19 0.144858694" rpy="0 0 0" />
+      <origin xyz="0 0 0.14485869376" rpy="0 0 0" />
       <mass value="0.18" />
       <inertia ixx="0.00087941701" ixy="-0" ixz="4.41930233e-21" iyy="0.000546338745" iyz="-1.58355132e-20" izz="0.000391800007" />
     </inertial>
@@ -407,13 +407,13 @@
   </joint>
   <link name="right_mount" />
   <joint name="right_mount_joint" type="fixed">
-    <origin xyz="0 -0.1525 -0.04" rpy="0 3.14159265 0" />
+    <origin xyz="0 -0.1525 -0.04" rpy="0 3.14159265359 0" />
     <parent link="body" />
     <child link="right_mount" />
   </joint>
   <link name="right_link_1">
     <inertial>
-      <origin xyz="9.44630474e-20 -3.7785219e-19 -0.00129287817" rpy="0 0 0" />
+      <origin xyz="0 0 -0.001292878165" rpy="0 0 0" />
       <mass value="0.12" />
       <inertia ixx="0.000112465655" ixy="-4.43716549e-17" ixz="-1.62017871e-22" iyy="0.000107389943" iyz="2.2298777e-22" izz="3.84048479e-05" />
     </inertial>
@@ -457,7 +457,7 @@
   </joint>
   <link name="right_link_2">
     <inertial>
-      <origin xyz="0 1.96549022e-19 0.0939150301" rpy="0 0 0" />
+      <origin xyz="0 0 0.09391503015" rpy="0 0 0" />
       <mass value="0.15" />
       <inertia ixx="0.000395549954" ixy="-1.66492234e-22" ixz="-8.63740819e-22" iyy="0.000389965492" iyz="2.92318455e-22" izz="3.08223489e-05" />
     </inertial>
@@ -507,7 +507,7 @@
   </joint>
   <link name="right_link_3">
     <inertial>
-      <origin xyz="-2.89394703e-19 0 0.0334284875" rpy="0 0 0" />
+      <origin xyz="0 0 0.033428487516" rpy="0 0 0" />
       <mass value="0.09" />
       <inertia ixx="3.37032441e-05" ixy="-1.6278452e-22" ixz="2.36272272e-22" iyy="3.37032441e-05" iyz="-8.13922601e-23" izz="1.55223062e-05" />
     </inertial>
@@ -545,7 +545,7 @@
   </joint>
   <link name="right_link_4">
     <inertial>
-      <origin xyz="-1.01583044e-18 7.71599588e-19 0.01" rpy="0 0 0" />
+      <origin xyz="0 0 0.01" rpy="0 0 0" />
       <mass value="0.052" />
       <inertia ixx="6.90002782e-06" ixy="-7.17706292e-23" ixz="5.74165034e-23" iyy="6.90002782e-06" iyz="-2.48814193e-23" izz="1.0333389e-05" />
     </inertial>
@@ -571,7 +571,7 @@
   </joint>
   <link name="right_gripper">
     <inertial>
-      <origin xyz="0 -7.36550389e-19 0.144858694" rpy="0 0 0" />
+      <origin xyz="0 0 0.14485869376" rpy="0 0 0" />
       <mass value="0.18" />
       <inertia ixx="0.00087941701" ixy="-0" ixz="4.41930233e-21" iyy="0.000546338745" iyz="-1.58355132e-20" izz="0.000391800007" />
     </inertial>

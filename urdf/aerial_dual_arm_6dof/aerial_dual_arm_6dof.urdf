@@ -3,7 +3,7 @@
 <robot name="aerial_dual_arm_6dof">
   <link name="body">
     <inertial>
-      <origin xyz="0.000374513489 -1.38777878e-17 0.0268584821" rpy="0 0 0" />
+      <origin xyz="0.000374513489 0 0.026858482128" rpy="0 0 0" />
       <mass value="2.352" />
       <inertia ixx="0.141068095" ixy="3.9438816e-10" ixz="6.66001637e-05" iyy="0.141367043" iyz="1.20340967e-19" izz="0.279723625" />
     </inertial>
@@ -143,25 +143,25 @@
     </collision>
   </link>
   <joint name="camera_joint" type="fixed">
-    <origin xyz="0.1 0 -0.1" rpy="0 1.04719755 0" />
+    <origin xyz="0.1 0 -0.1" rpy="0 1.047197551197 0" />
     <parent link="body" />
     <child link="camera_link" />
   </joint>
   <link name="camera_color_optical_frame" />
   <joint name="camera_color_optical_joint" type="fixed">
-    <origin xyz="0 0 0" rpy="-1.57079633 0 -1.57079633" />
+    <origin xyz="0 0 0" rpy="-1.570796326795 0 -1.570796326795" />
     <parent link="camera_link" />
     <child link="camera_color_optical_frame" />
   </joint>
   <link name="left_mount" />
   <joint name="left_mount_joint" type="fixed">
-    <origin xyz="0 0.1525 -0.04" rpy="0 3.14159265 0" />
+    <origin xyz="0 0.1525 -0.04" rpy="0 3.14159265359 0" />
     <parent link="body" />
     <child link="left_mount" />
   </joint>
   <link name="left_link_1">
     <inertial>
-      <origin xyz="9.44630474e-20 -3.7785219e-19 -0.00129287817" rpy="0 0 0" />
+      <origin xyz="0 0 -0.001292878165" rpy="0 0 0" />
       <mass value="0.12" />
       <inertia ixx="0.000112465655" ixy="-4.43716549e-17" ixz="-1.62017871e-22" iyy="0.000107389943" iyz="2.2298777e-22" izz="3.84048479e-05" />
     </inertial>
@@ -205,7 +205,7 @@
   </joint>
   <link name="left_link_2">
     <inertial>
-      <origin xyz="0 1.96549022e-19 0.0939150301" rpy="0 0 0" />
+      <origin xyz="0 0 0.09391503015" rpy="0 0 0" />
       <mass value="0.15" />
       <inertia ixx="0.000395549954" ixy="-1.66492234e-22" ixz="-8.63740819e-22" iyy="0.000389965492" iyz="2.92318455e-22" izz="3.08223489e-05" />
     </inertial>
@@ -255,7 +255,7 @@
   </joint>
   <link name="left_link_3">
     <inertial>
-      <origin xyz="-2.89394703e-19 0 0.0334284875" rpy="0 0 0" />
+      <origin xyz="0 0 0.033428487516" rpy="0 0 0" />
       <mass value="0.09" />
       <inertia ixx="3.37032441e-05" ixy="-1.6278452e-22" ixz="2.36272272e-22" iyy="3.37032441e-05" iyz="-8.13922601e-23" izz="1.55223062e-05" />
     </inertial>
@@ -293,7 +293,7 @@
   </joint>
   <link name="left_link_4">
     <inertial>
-      <origin xyz="-3.25260652e-19 -8.23365907e-20 0.0772203833" rpy="0 0 0" />
+      <origin xyz="0 0 0.077220383339" rpy="0 0 0" />
       <mass value="0.11" />
       <inertia ixx="0.000182221249" ixy="6.48523968e-15" ixz="5.30685057e-23" iyy="0.000178141654" iyz="-4.3319531e-22" izz="1.82792413e-05" />
     </inertial>
@@ -343,7 +343,7 @@
   </joint>
   <link name="left_link_5">
     <inertial>
-      <origin xyz="2.69602145e-19 6.74005362e-20 0.0223610386" rpy="0 0 0" />
+      <origin xyz="0 0 0.022361038648" rpy="0 0 0" />
       <mass value="0.05" />
       <inertia ixx="9.86967577e-06" ixy="9.08566456e-40" ixz="-5.24236101e-23" iyy="9.86967577e-06" iyz="5.00821002e-23" izz="6.96346937e-06" />
     </inertial>
@@ -375,7 +375,7 @@
   </joint>
   <link name="left_link_6">
     <inertial>
-      <origin xyz="3.27159563e-19 2.46477605e-19 0.01" rpy="0 0 0" />
+      <origin xyz="0 0 0.01" rpy="0 0 0" />
       <mass value="0.023" />
       <inertia ixx="2.61773433e-06" ixy="1.86157199e-23" ixz="1.56763957e-23" iyy="2.61773433e-06" iyz="-1.01039269e-23" izz="3.70213532e-06" />
     </inertial>
@@ -401,7 +401,7 @@
   </joint>
   <link name="left_gripper">
     <inertial>
-      <origin xyz="0 -4.92575585e-19 0.081188066" rpy="0 0 0" />
+      <origin xyz="0 0 0.081188066011" rpy="0 0 0" />
       <mass value="0.09" />
       <inertia ixx="0.000161311556" ixy="-0" ixz="2.21659013e-22" iyy="8.59964406e-05" iyz="-3.72389653e-21" izz="9.49776236e-05" />
     </inertial>
@@ -489,13 +489,13 @@
   </joint>
   <link name="right_mount" />
   <joint name="right_mount_joint" type="fixed">
-    <origin xyz="0 -0.1525 -0.04" rpy="0 3.14159265 0" />
+    <origin xyz="0 -0.1525 -0.04" rpy="0 3.14159265359 0" />
     <parent link="body" />
     <child link="right_mount" />
   </joint>
   <link name="right_link_1">
     <inertial>
-      <origin xyz="9.44630474e-20 -3.7785219e-19 -0.00129287817" rpy="0 0 0" />
+      <origin xyz="0 0 -0.001292878165" rpy="0 0 0" />
       <mass value="0.12" />
       <inertia ixx="0.000112465655" ixy="-4.43716549e-17" ixz="-1.62017871e-22" iyy="0.000107389943" iyz="2.2298777e-22" izz="3.84048479e-05" />
     </inertial>
@@ -539,7 +539,7 @@
   </joint>
   <link name="right_link_2">
     <inertial>
-      <origin xyz="0 1.96549022e-19 0.0939150301" rpy="0 0 0" />
+      <origin xyz="0 0 0.09391503015" rpy="0 0 0" />
       <mass value="0.15" />
       <inertia ixx="0.000395549954" ixy="-1.66492234e-22" ixz="-8.63740819e-22" iyy="0.000389965492" iyz="2.92318455e-22" izz="3.08223489e-05" />
     </inertial>
@@ -589,7 +589,7 @@
   </joint>
   <link name="right_link_3">
     <inertial>
-      <origin xyz="-2.89394703e-19 0 0.0334284875" rpy="0 0 0" />
+      <origin xyz="0 0 0.033428487516" rpy="0 0 0" />
       <mass value="0.09" />
       <inertia ixx="3.37032441e-05" ixy="-1.6278452e-22" ixz="2.36272272e-22" iyy="3.37032441e-05" iyz="-8.13922601e-23" izz="1.55223062e-05" />
     </inertial>
@@ -627,7 +627,7 @@
   </joint>
   <link name="right_link_4">
     <inertial>
-      <origin xyz="-3.25260652e-19 -8.23365907e-20 0.0772203833" rpy="0 0 0" />
+      <origin xyz="0 0 0.077220383339" rpy="0 0 0" />
       <mass value="0.11" />
       <inertia ixx="0.000182221249" ixy="6.48523968e-15" ixz="5.30685057e-23" iyy="0.000178141654" iyz="-4.3319531e-22" izz="1.82792413e-05" />
     </inertial>
@@ -677,7 +677,7 @@
   </joint>
   <link name="right_link_5">
     <inertial>
-      <origin xyz="2.69602145e-19 6.74005362e-20 0.0223610386" rpy="0 0 0" />
+      <origin xyz="0 0 0.022361038648" rpy="0 0 0" />
       <mass value="0.05" />
       <inertia ixx="9.86967577e-06" ixy="9.08566456e-40" ixz="-5.24236101e-23" iyy="9.86967577e-06" iyz="5.00821002e-23" izz="6.96346937e-06" />
     </inertial>
@@ -709,7 +709,7 @@
   </joint>
   <link name="right_link_6">
     <inertial>
-      <origin xyz="3.27159563e-19 2.46477605e-19 0.01" rpy="0 0 0" />
+      <origin xyz="0 0 0.01" rpy="0 0 0" />
       <mass value="0.023" />
       <inertia ixx="2.61773433e-06" ixy="1.86157199e-23" ixz="1.56763957e-23" iyy="2.61773433e-06" iyz="-1.01039269e-23" izz="3.70213532e-06" />
     </inertial>
@@ -735,7 +735,7 @@
   </joint>
   <link name="right_gripper">
     <inertial>
-      <origin xyz="0 -4.92575585e-19 0.081188066" rpy="0 0 0" />
+      <origin xyz="0 0 0.081188066011" rpy="0 0 0" />
       <mass value="0.09" />
       <inertia ixx="0.000161311556" ixy="-0" ixz="2.21659013e-22" iyy="8.59964406e-05" iyz="-3.72389653e-21" izz="9.49776236e-05" />
     </inertial>
