@@ -431,4 +431,6 @@ class ArmLag:
         t_open = self.closing_time if self.opening_time is None else self.opening_time
         up = np.inf if self.closing_time == 0 else dt / self.closing_time
         down = np.inf if t_open == 0 else dt / t_open
-        return np.clip(np.where(want, c + up, c - down), 0.0, 1.0)
+        c = np.clip(np.where(want, c + up, c - down), 0.0, 1.0)
+        # snap rounding residue (30 × 0.01/0.3 = 0.99999…) so "fully closed" is exactly 1
+        return np.where(c > 1.0 - 1e-9, 1.0, np.where(c < 1e-9, 0.0, c))

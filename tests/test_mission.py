@@ -167,7 +167,10 @@ def test_unreachable_returns_to_servoing_and_the_next_grasp_is_approached_again(
     m = _run(NOMINAL[:6])
     trs = m.emit(Signal.UNREACHABLE, 8.5)
     path = [(tr.machine, tr.from_state.value, tr.to_state.value) for tr in trs]
-    assert path[:2] == [("planner", "approaching", "servoing"), ("planner", "servoing", "approaching")]
+    assert path[:2] == [
+        ("planner", "approaching", "servoing"),
+        ("planner", "servoing", "approaching"),
+    ]
 
 
 def test_losing_the_object_sends_the_uav_to_hover_and_the_planner_to_servoing() -> None:
@@ -247,7 +250,10 @@ def test_watchdog_sends_the_arms_home_when_estimates_stop_for_longer_than_its_ti
     assert not m.arms_should_home(t_last + 0.2)
     assert m.arms_should_home(t_last + 0.2 + 1e-6)
     trs = m.step(t_last + 0.21)  # the first tick past the timeout trips it, once
-    assert [(tr.machine, tr.signal) for tr in trs] == [("arms", Signal.HOME), ("planner", Signal.LOST)]
+    assert [(tr.machine, tr.signal) for tr in trs] == [
+        ("arms", Signal.HOME),
+        ("planner", Signal.LOST),
+    ]
     assert m.planner.state is PlannerState.SERVOING and m.arms.state is ArmsState.MOVING
     assert m.step(t_last + 0.3) == [] and m.watchdog_trips == [t_last + 0.21]
     assert m.arms_should_home(t_last + 0.3)
