@@ -1,0 +1,418 @@
+"""Multi-fold opposite contact pairs by ray casting (paper §4.1, Eq. 4).
+
+Rays are traced once per grid line parallel to each axis of the object's bounding box (plus
+optional extra directions). A ray through a closed surface crosses it an even number of times,
+2n; sorted along the ray the crossings alternate entry, exit, entry, ... Every entry k with every
+exit m >= k bounds a segment a two-finger gripper can close on, so a ray with n folds yields
+
+    n (n + 1) / 2  opposite pairs                                        (paper Eq. 4)
+
+The pipeline is split the way it is solved: :func:`ray_grid` builds the rays, :func:`cast_rays`
+finds every hit (Embree, multi-hit), :func:`pair_folds` merges duplicate hits, drops grazing rays
+and pairs the folds, all vectorised over the rays. :func:`generate_contacts` chains the three.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+from weakref import WeakKeyDictionary
+
+import numpy as np
+
+from graspkit.errors import ConfigError
+from graspkit.mesh import ObjectMesh
+from graspkit.typed import ArrayLike, FloatArray, IntArray
+
+#: Duplicate hits closer than this fraction of the object's size along one ray are one crossing.
+MERGE_TOL = 1e-7
+#: Rays start this fraction of the object's size outside it.
+_MARGIN = 0.01
+#: A ray restarts this far beyond its last hit, in units of the object's size (float32 resolves
+#: ~1e-7 of it): crossings closer together than ~0.25 µm on a 25 cm object are one crossing.
+_STEP = 1e-6
+_SCENES: WeakKeyDictionary[ObjectMesh, tuple[Any, FloatArray, float]] = WeakKeyDictionary()
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class ContactStats:
+    """Counts of one contact generation.
+
+    Attributes:
+        rays: rays cast.
+        rays_hit: rays that cross the surface at least once (after merging duplicate hits).
+        odd_rays_dropped: rays dropped because their crossings are odd in number or do not
+            alternate entry/exit (grazing a silhouette edge or a vertex).
+        pairs_total: opposite pairs of all kept rays, sum of n (n + 1) / 2.
+        pairs_kept: pairs left after the width filter.
+    """
+
+    rays: int
+    rays_hit: int
+    odd_rays_dropped: int
+    pairs_total: int
+    pairs_kept: int
+
+
+@dataclass(frozen=True, eq=False)
+class ContactPairs:
+    """Opposite contact pairs, structure of arrays, in the object frame.
+
+    Attributes:
+        points: (n, 2, 3) contacts [m]; ``[:, 0]`` the entry (fold k), ``[:, 1]`` the exit (fold m)
+            along the ray.
+        normals: (n, 2, 3) outward unit surface normals at the contacts.
+        width: (n,) distance between the two contacts [m].
+        ray_index: (n,) index of the ray (into the rays of :func:`ray_grid`) each pair comes from.
+        folds: (n, 2) entry fold k and exit fold m of each pair, ``k <= m``.
+        directions: (d, 3) the ray directions used (the three axes first).
+        resolution: grid spacing [m].
+        stats: counts of the generation.
+    """
+
+    points: FloatArray = field(repr=False)
+    normals: FloatArray = field(repr=False)
+    width: FloatArray = field(repr=False)
+    ray_index: IntArray = field(repr=False)
+    folds: IntArray = field(repr=False)
+    directions: FloatArray = field(repr=False)
+    resolution: float
+    stats: ContactStats
+
+    def __len__(self) -> int:
+        return int(len(self.width))
+
+    def subset(self, index: ArrayLike) -> ContactPairs:
+        """The pairs selected by a boolean mask or an index array (stats unchanged)."""
+        i = np.asarray(index)
+        return ContactPairs(
+            points=_readonly(self.points[i]), normals=_readonly(self.normals[i]),
+            width=_readonly(self.width[i]), ray_index=_readonly(self.ray_index[i]),
+            folds=_readonly(self.folds[i]), directions=self.directions,
+            resolution=self.resolution, stats=self.stats,
+        )
+
+
+class RayHits(NamedTuple):
+    """Raw hits of :func:`cast_rays`, sorted by ray then distance along it.
+
+    Attributes:
+        locations: (h, 3) hit points [m].
+        ray_index: (h,) ray of each hit.
+        face_index: (h,) triangle of each hit.
+        distance: (h,) distance from the ray origin [m].
+    """
+
+    locations: FloatArray
+    ray_index: IntArray
+    face_index: IntArray
+    distance: FloatArray
+
+
+# --- rays -----------------------------------------------------------------------------------------
+
+
+def ray_directions(directions: ArrayLike | None = None, n_directions: int = 0) -> FloatArray:
+    """The three axes, then extra unit directions, without parallel or antiparallel repeats.
+
+    Args:
+        directions: (k, 3) extra directions (normalised here), or ``None``.
+        n_directions: extra directions spread over a hemisphere (Fibonacci lattice); a line is
+            traced once, so ``d`` and ``-d`` are the same direction.
+
+    Returns:
+        (d, 3) unit directions, the axes x, y, z first.
+    """
+    if n_directions < 0:
+        raise ConfigError("n_directions", f"must be >= 0, got {n_directions}")
+    out = [np.eye(3)]
+    if directions is not None:
+        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        norm = np.linalg.norm(d, axis=1)
+        if not np.all(np.isfinite(d)) or np.any(norm < 1e-12):
+            raise ConfigError("directions", "must be finite, non-zero 3-vectors")
+        out.append(d / norm[:, None])
+    if n_directions:
+        i = np.arange(n_directions) + 0.5
+        z = i / n_directions
+        phi = i * np.pi * (3.0 - np.sqrt(5.0))
+        r = np.sqrt(1.0 - z * z)
+        out.append(np.column_stack((r * np.cos(phi), r * np.sin(phi), z)))
+    d = np.vstack(out)
+    cos = np.abs(d @ d.T)
+    dup = np.triu(cos > 1.0 - 1e-9, k=1).any(axis=0)  # repeats of an earlier direction
+    return np.ascontiguousarray(d[~dup])
+
+
+def _basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Two unit vectors completing ``d`` to a right-handed orthonormal frame."""
+    e = np.zeros(3)
+    e[np.argmin(np.abs(d))] = 1.0
+    u = np.cross(d, e)
+    u /= np.linalg.norm(u)
+    return u, np.cross(d, u)
+
+
+def ray_grid(mesh: ObjectMesh, resolution: float,
+             directions: ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
+    """Parallel rays covering the object, one per grid line, for each direction.
+
+    For each direction, the object's vertices are projected on the two axes ``u, v`` across it;
+    along each axis ``n = ceil(extent / resolution)`` lines sit at
+    ``centre + (i - (n - 1) / 2) * resolution``, centred on the projected box (for the three axis
+    directions this is the object's bounding box). Rays start just outside the object.
+
+    Args:
+        mesh: the object.
+        resolution: grid spacing [m].
+        directions: (d, 3) unit directions; ``None`` for the three axes.
+
+    Returns:
+        ``origins`` (R, 3) and ``dirs`` (R, 3), the rays of each direction in turn.
+    """
+    if not (np.isfinite(resolution) and resolution > 0):
+        raise ConfigError("resolution", f"must be a positive grid spacing in metres, got {resolution}")
+    dirs_in = np.eye(3) if directions is None else np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    v = np.asarray(mesh.vertices)
+    margin = _MARGIN * float(np.max(mesh.extents)) + resolution
+    origins, dirs = [], []
+    for d in dirs_in:
+        u, w = _basis(d)
+        pu, pw, pd = v @ u, v @ w, v @ d
+        axes = []
+        for p in (pu, pw):
+            lo, hi = float(p.min()), float(p.max())
+            # the tolerance keeps float32 (STL) extents that are exact multiples from gaining a line
+            n = max(1, int(np.ceil((hi - lo) / resolution - 1e-6)))
+            axes.append((lo + hi) / 2.0 + (np.arange(n) - (n - 1) / 2.0) * resolution)
+        gu, gw = np.meshgrid(axes[0], axes[1], indexing="ij")
+        start = float(pd.min()) - margin
+        o = gu.reshape(-1, 1) * u + gw.reshape(-1, 1) * w + start * d
+        origins.append(o)
+        dirs.append(np.broadcast_to(d, o.shape))
+    return np.vstack(origins), np.ascontiguousarray(np.vstack(dirs))
+
+
+def _embree(mesh: ObjectMesh) -> tuple[Any, FloatArray, float] | None:
+    """Embree scene of the mesh in scaled coordinates (cached per mesh), or ``None`` without embreex.
+
+    Coordinates are shifted to the box corner and scaled to a unit box so that float32, Embree's
+    precision, resolves about 1e-7 of the object's size anywhere on it.
+    """
+    cached = _SCENES.get(mesh)
+    if cached is not None:
+        return cached
+    try:
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+    except ImportError:  # pragma: no cover - embreex is a dependency; trimesh's engine still works
+        return None
+    lo = np.asarray(mesh.bounds[0], dtype=np.float64)
+    scale = 1.0 / float(np.max(mesh.extents))
+    scene = rtcore_scene.EmbreeScene()
+    TriangleMesh(scene=scene, vertices=((mesh.vertices - lo) * scale).astype(np.float32),
+                 indices=np.asarray(mesh.faces, dtype=np.int32))
+    _SCENES[mesh] = (scene, lo, scale)
+    return _SCENES[mesh]
+
+
+def cast_rays(mesh: ObjectMesh, origins: FloatArray, dirs: FloatArray, *,
+              max_hits: int = 256) -> RayHits:
+    """Every intersection of the rays with the mesh (Embree multi-hit), sorted along each ray.
+
+    Each pass asks Embree for the first hit of every live ray, then restarts those rays a hair
+    (1e-6 of the object's size) beyond their hit. Ray starts are recomputed in float64 from the
+    original origins, so no float32 error accumulates along a ray; hit distances are then made
+    exact (float64) on the hit triangle's plane. This talks to embreex directly rather than through
+    ``trimesh.ray`` whose multi-hit loop re-solves plane intersections on every pass (about 3x
+    slower here); without embreex it falls back to trimesh's intersector.
+
+    Duplicates (a ray through an edge shared by two triangles) may remain and are merged by
+    :func:`pair_folds`.
+    """
+    origins = np.asarray(origins, dtype=np.float64)
+    dirs = np.asarray(dirs, dtype=np.float64)
+    if origins.shape != dirs.shape or origins.ndim != 2 or origins.shape[1] != 3:
+        raise ConfigError("origins", f"origins {origins.shape} and dirs {dirs.shape} must both be (R, 3)")
+    norm = np.linalg.norm(dirs, axis=1, keepdims=True)
+    if np.any(norm < 1e-12):
+        raise ConfigError("dirs", "ray directions must be non-zero")
+    dirs = dirs / norm
+    emb = _embree(mesh)
+    if emb is None:  # pragma: no cover
+        loc, ray, face = mesh.trimesh.ray.intersects_location(origins, dirs, multiple_hits=True)
+        ray, face = np.asarray(ray, np.int64), np.asarray(face, np.int64)
+        dist = np.einsum("ij,ij->i", np.asarray(loc) - origins[ray], dirs[ray])
+        order = np.lexsort((dist, ray))
+        return RayHits(np.asarray(loc)[order], ray[order], face[order], dist[order])
+    scene, lo, scale = emb
+    o = (origins - lo) * scale
+    d32 = dirs.astype(np.float32)
+    t_start = np.zeros(len(o))
+    live = np.arange(len(o))
+    passes = []
+    for _ in range(max_hits):
+        q = scene.run((o[live] + t_start[live, None] * dirs[live]).astype(np.float32), d32[live],
+                      output=1)
+        hit = q["primID"] >= 0
+        if not hit.any():
+            break
+        live = live[hit]
+        t_hit = t_start[live] + q["tfar"][hit]
+        passes.append((live, q["primID"][hit], t_hit))
+        t_start[live] = t_hit + _STEP
+    # pass p holds hit p of each ray it lists: scatter to ray-major order instead of sorting
+    counts = np.zeros(len(o), dtype=np.int64)
+    for live_p, _, _ in passes:
+        counts[live_p] += 1
+    start = np.cumsum(counts) - counts
+    h = int(counts.sum())
+    ray, face, t = np.empty(h, np.int64), np.empty(h, np.int64), np.empty(h)
+    for p, (live_p, face_p, t_p) in enumerate(passes):
+        pos = start[live_p] + p
+        ray[pos], face[pos], t[pos] = live_p, face_p, t_p
+    t /= scale
+    # exact distance on the triangle's plane (float64), unless the ray grazes the plane
+    n, offset = _planes(mesh)
+    n = n[face]
+    o_r, d_r = origins[ray], dirs[ray]
+    dn = np.einsum("ij,ij->i", d_r, n)
+    safe = np.abs(dn) > 1e-6
+    t_plane = (offset[face] - np.einsum("ij,ij->i", o_r, n)) / np.where(safe, dn, 1.0)
+    t = np.where(safe, t_plane, t)
+    return RayHits(o_r + t[:, None] * d_r, ray, face, t)
+
+
+def _planes(mesh: ObjectMesh) -> tuple[FloatArray, FloatArray]:
+    """Outward unit face normals (F, 3) and plane offsets ``n · p`` (F,) of the mesh."""
+    n = np.asarray(mesh.trimesh.face_normals)
+    p0 = np.asarray(mesh.vertices)[np.asarray(mesh.faces)[:, 0]]
+    return n, np.einsum("ij,ij->i", n, p0)
+
+
+def _merge(mesh: ObjectMesh, hits: RayHits, dirs: FloatArray, tol: float
+           ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray, IntArray]:
+    """Merge hits closer than ``tol`` along a ray into one signed crossing.
+
+    Returns per crossing: ray, distance, location, outward normal, and sign (+1 entry, -1 exit).
+    A cluster whose entries and exits cancel (a ray touching an edge or vertex from outside) is
+    dropped: it does not cross the surface.
+    """
+    fn = np.asarray(mesh.trimesh.face_normals)
+    r, t = hits.ray_index, hits.distance
+    n_f = fn[hits.face_index]
+    s = -np.sign(np.einsum("ij,ij->i", dirs[r], n_f)).astype(np.int64)  # entry: ray against normal
+    new = np.ones(len(r), dtype=bool)
+    new[1:] = (r[1:] != r[:-1]) | (t[1:] - t[:-1] > tol)
+    starts = np.flatnonzero(new)
+    if len(starts) == 0:
+        empty = np.zeros(0)
+        return np.zeros(0, np.int64), empty, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
+    cid = np.cumsum(new) - 1
+    sign = np.sign(np.add.reduceat(s, starts))
+    # the normal of a crossing on an edge: mean of the faces that agree with its sign
+    agree = (s == sign[cid]).astype(np.float64)
+    nsum = np.add.reduceat(n_f * agree[:, None], starts, axis=0)
+    keep = sign != 0
+    norm = np.linalg.norm(nsum[keep], axis=1, keepdims=True)
+    normals = nsum[keep] / np.where(norm > 0, norm, 1.0)
+    return r[starts][keep], t[starts][keep], hits.locations[starts][keep], normals, sign[keep]
+
+
+def pair_folds(mesh: ObjectMesh, hits: RayHits, dirs: FloatArray, *, resolution: float,
+               directions: FloatArray | None = None, min_width: float = 0.0,
+               max_width: float = np.inf, merge_tol: float | None = None) -> ContactPairs:
+    """Pair the folds along each ray: entry k with every exit m >= k (vectorised over rays).
+
+    Args:
+        mesh: the object the hits are on (for the face normals).
+        hits: output of :func:`cast_rays` for the rays ``dirs``.
+        dirs: (R, 3) ray directions.
+        resolution: the grid spacing used [m] (recorded in the result).
+        directions: (d, 3) distinct directions used (recorded in the result).
+        min_width: shortest pair kept [m].
+        max_width: longest pair kept [m].
+        merge_tol: hits closer than this along one ray are one crossing [m]; by default
+            :data:`MERGE_TOL` times the object's size.
+
+    Returns:
+        The pairs, ordered by ray, then entry fold, then exit fold.
+    """
+    dirs = np.asarray(dirs, dtype=np.float64)
+    n_rays = len(dirs)
+    tol = MERGE_TOL * float(np.max(mesh.extents)) if merge_tol is None else float(merge_tol)
+    ray, t, loc, nrm, sign = _merge(mesh, hits, dirs, tol)
+
+    counts = np.bincount(ray, minlength=n_rays)
+    start = np.cumsum(counts) - counts
+    j = np.arange(len(ray)) - start[ray]  # position of each crossing along its ray
+    expected = np.where(j % 2 == 0, 1, -1)
+    bad = np.bincount(ray[sign != expected], minlength=n_rays) > 0
+    bad |= counts % 2 == 1
+    rays_hit = int(np.count_nonzero(counts))
+    dropped = int(np.count_nonzero(bad & (counts > 0)))
+
+    ok = ~bad[ray]
+    ray, t, loc, nrm = ray[ok], t[ok], loc[ok], nrm[ok]
+    counts = np.bincount(ray, minlength=n_rays)
+    start = np.cumsum(counts) - counts
+    j = np.arange(len(ray)) - start[ray]
+    entries = np.flatnonzero(j % 2 == 0)
+    k = j[entries] // 2
+    n_pairs = counts[ray[entries]] // 2 - k  # entry k pairs with exits k .. n-1
+    total = int(n_pairs.sum())
+    owner = np.repeat(np.arange(len(entries)), n_pairs)
+    m = k[owner] + np.arange(total) - np.repeat(np.cumsum(n_pairs) - n_pairs, n_pairs)
+    a = entries[owner]
+    b = start[ray[a]] + 2 * m + 1
+
+    width = t[b] - t[a]
+    keep = (width >= min_width) & (width <= max_width)
+    a, b, width = a[keep], b[keep], width[keep]
+    stats = ContactStats(rays=n_rays, rays_hit=rays_hit, odd_rays_dropped=dropped,
+                         pairs_total=total, pairs_kept=int(len(a)))
+    used = np.eye(3) if directions is None else np.asarray(directions, dtype=np.float64)
+    return ContactPairs(
+        points=_readonly(np.stack((loc[a], loc[b]), axis=1)),
+        normals=_readonly(np.stack((nrm[a], nrm[b]), axis=1)),
+        width=_readonly(width),
+        ray_index=_readonly(ray[a].astype(np.int64)),
+        folds=_readonly(np.column_stack((k[owner][keep], m[keep])).astype(np.int64)),
+        directions=_readonly(used.copy()),
+        resolution=float(resolution),
+        stats=stats,
+    )
+
+
+def generate_contacts(mesh: ObjectMesh, resolution: float = 0.015, *,
+                      directions: ArrayLike | None = None, n_directions: int = 0,
+                      min_width: float = 0.0, max_width: float = np.inf) -> ContactPairs:
+    """Opposite contact pairs of ``mesh`` from a ray grid of spacing ``resolution`` [m].
+
+    Args:
+        mesh: a closed object mesh.
+        resolution: grid spacing [m] (the paper uses 15 mm).
+        directions: (k, 3) extra ray directions beside the three bounding-box axes.
+        n_directions: extra directions spread over the sphere.
+        min_width: shortest pair kept [m].
+        max_width: longest pair kept [m] (e.g. the gripper's maximum aperture).
+
+    Returns:
+        The pairs, in the object frame, with their counts in ``stats``.
+    """
+    if min_width < 0 or not max_width >= min_width:
+        raise ConfigError("max_width", f"need 0 <= min_width <= max_width, got {min_width}, {max_width}")
+    used = ray_directions(directions, n_directions)
+    origins, dirs = ray_grid(mesh, resolution, used)
+    hits = cast_rays(mesh, origins, dirs)
+    return pair_folds(mesh, hits, dirs, resolution=resolution, directions=used,
+                      min_width=min_width, max_width=max_width)
+
+
+__all__ = ["ContactPairs", "ContactStats", "RayHits", "cast_rays", "generate_contacts",
+           "pair_folds", "ray_directions", "ray_grid"]

@@ -1,0 +1,216 @@
+"""Object meshes: load, validate and describe the closed triangle meshes that grasps are planned on.
+
+Fold pairing (:mod:`graspkit.contacts`) assumes a closed, outward-wound surface, so
+:func:`load_mesh` refuses anything else with a :class:`~graspkit.errors.MeshError` that says what is
+wrong and how to fix it. The result, :class:`ObjectMesh`, is immutable; its :attr:`~ObjectMesh.sha256`
+identifies the geometry (not the file) and is what grasp databases are keyed on.
+
+This module and the contact/candidate modules are the only ones that talk to trimesh.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from functools import cached_property, lru_cache
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from graspkit.assets import list_objects, object_mesh
+from graspkit.errors import ConfigError, MeshError, MeshScaleError
+from graspkit.typed import FloatArray, IntArray
+
+#: Largest plausible object extent [m]; anything bigger was most likely given in millimetres.
+MAX_EXTENT = 2.0
+#: Smallest plausible object extent [m]; anything smaller was most likely scaled twice.
+MIN_EXTENT = 1e-3
+#: Vertices are rounded to this grid [m] before hashing, so float32 (STL) and float64 copies of
+#: the same geometry hash alike.
+HASH_DECIMALS = 6
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectMesh:
+    """A closed, outward-wound triangle mesh of a graspable object, in its own frame.
+
+    Attributes:
+        name: short name (bundled object name or file stem).
+        path: file it was loaded from, or ``None``.
+        vertices: (V, 3) float vertex positions [m], read-only.
+        faces: (F, 3) int vertex indices, counter-clockwise seen from outside, read-only.
+        center_of_mass: (3,) centre of mass of the solid (uniform density) [m].
+        rho: characteristic length, the largest distance from the centre of mass to the surface [m]
+            (the torque scale of the quality metrics).
+        volume: enclosed volume [m³].
+        bounds: (2, 3) axis-aligned bounding box, min and max corner [m].
+        extents: (3,) bounding box size [m].
+        sha256: hex digest of the canonical geometry (see :func:`geometry_sha256`).
+    """
+
+    name: str
+    path: Path | None
+    vertices: FloatArray = field(repr=False)
+    faces: IntArray = field(repr=False)
+    center_of_mass: FloatArray = field(repr=False)
+    rho: float
+    volume: float
+    bounds: FloatArray = field(repr=False)
+    extents: FloatArray
+    sha256: str
+
+    @cached_property
+    def trimesh(self) -> trimesh.Trimesh:
+        """The geometry as a ``trimesh.Trimesh`` (cached; its ``.ray`` is the Embree intersector)."""
+        return trimesh.Trimesh(vertices=np.array(self.vertices), faces=np.array(self.faces),
+                               process=False, validate=False)
+
+    def mass(self, density: float = 1000.0) -> float:
+        """Mass [kg] of the solid at uniform ``density`` [kg/m³]."""
+        if not density > 0:
+            raise ConfigError("density", f"must be positive, got {density}")
+        return float(self.volume * density)
+
+    @property
+    def n_faces(self) -> int:
+        """Number of triangles."""
+        return int(len(self.faces))
+
+
+def geometry_sha256(vertices: FloatArray, faces: IntArray) -> str:
+    """SHA-256 of a canonical form of the geometry.
+
+    Vertices are rounded to :data:`HASH_DECIMALS` decimals and merged, sorted lexicographically; each
+    face is rotated to start at its smallest index (keeping its winding) and the faces are sorted.
+    The same surface therefore hashes alike whatever the file format, vertex order or face order.
+    """
+    v = np.round(np.asarray(vertices, dtype=np.float64), HASH_DECIMALS) + 0.0  # +0.0 folds -0.0
+    uniq, inverse = np.unique(v, axis=0, return_inverse=True)  # sorted lexicographically
+    f = inverse.reshape(-1)[np.asarray(faces, dtype=np.int64)]
+    shift = np.argmin(f, axis=1)
+    rows = np.arange(len(f))[:, None]
+    f = f[rows, (shift[:, None] + np.arange(3)) % 3]
+    f = f[np.lexsort(f.T[::-1])]
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(uniq, dtype="<f8").tobytes())
+    h.update(np.ascontiguousarray(f, dtype="<i8").tobytes())
+    return h.hexdigest()
+
+
+def mesh_from_trimesh(mesh: trimesh.Trimesh, name: str = "mesh", *, path: Path | None = None,
+                      repair: bool = False) -> ObjectMesh:
+    """Validate a ``trimesh.Trimesh`` and wrap it into an :class:`ObjectMesh`.
+
+    Args:
+        mesh: the triangle mesh [m]; not modified.
+        name: short name of the object.
+        path: file it came from (for error messages and provenance).
+        repair: merge vertices, drop degenerate faces, fill holes and fix the winding instead of
+            refusing a mesh that needs it.
+
+    Raises:
+        MeshError: no faces, non-finite vertices, degenerate faces, not watertight, inconsistent
+            winding (each message says whether ``repair=True`` can fix it).
+        MeshScaleError: the size suggests the wrong unit (names the ``scale`` to use).
+    """
+    where = str(path) if path is not None else name
+    if len(mesh.faces) == 0:
+        raise MeshError(where, "the mesh has no faces (a point cloud or an empty file?)")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise MeshError(where, f"{int(np.sum(~np.isfinite(mesh.vertices).all(axis=1)))} vertices "
+                        "are NaN or infinite")
+    m = mesh.copy()
+    m.merge_vertices()
+    degenerate = ~m.nondegenerate_faces(height=1e-12)
+    if degenerate.any():
+        if not repair:
+            raise MeshError(where, f"{int(degenerate.sum())} degenerate (zero-area) faces; "
+                            "load with repair=True to drop them")
+        m.update_faces(~degenerate)
+        m.remove_unreferenced_vertices()
+    if repair:
+        trimesh.repair.fill_holes(m)
+        trimesh.repair.fix_winding(m)
+    if not m.is_watertight:
+        hint = "repair=True could not close it" if repair else "load with repair=True to fill holes"
+        raise MeshError(where, "the mesh is not watertight (open boundary or non-manifold edges); "
+                        f"fold pairing needs a closed surface; {hint}")
+    if not m.is_winding_consistent:
+        raise MeshError(where, "faces are wound inconsistently; load with repair=True to fix it")
+    if m.volume < 0:  # closed and consistent but inside-out: flipping is unambiguous
+        m.invert()
+    _check_units(m.extents, where)
+    return _wrap(m, name, path)
+
+
+def _check_units(extents: FloatArray, where: str) -> None:
+    size = float(np.max(extents))
+    if size > MAX_EXTENT:
+        raise MeshScaleError(where, size, 1e-3, f"the object is {size:.4g} m across; that looks "
+                             "like millimetres read as metres: pass scale=0.001 (--scale 0.001)")
+    if size < MIN_EXTENT:
+        raise MeshScaleError(where, size, 1e3, f"the object is {size:.4g} m across; that looks "
+                             "like a unit scaled twice: pass scale=1000 (--scale 1000) or check it")
+
+
+def _wrap(m: trimesh.Trimesh, name: str, path: Path | None) -> ObjectMesh:
+    vertices = np.asarray(m.vertices, dtype=np.float64)
+    faces = np.asarray(m.faces, dtype=np.int64)
+    com = np.asarray(m.center_mass, dtype=np.float64)
+    # distance to a point is convex, so its maximum over each triangle is at a vertex
+    rho = float(np.max(np.linalg.norm(vertices - com, axis=1)))
+    return ObjectMesh(
+        name=name, path=path, vertices=_readonly(vertices), faces=_readonly(faces),
+        center_of_mass=_readonly(com), rho=rho, volume=float(m.volume),
+        bounds=_readonly(m.bounds), extents=_readonly(m.extents),
+        sha256=geometry_sha256(vertices, faces),
+    )
+
+
+def load_mesh(path_or_name: str | Path, scale: float = 1.0, *, repair: bool = False) -> ObjectMesh:
+    """Load a bundled object (``"crawler"``) or a mesh file (STL, OBJ, PLY, ...) in metres.
+
+    Args:
+        path_or_name: short name of a bundled object (see :func:`graspkit.assets.list_objects`)
+            or the path of a mesh file.
+        scale: factor applied to the file's coordinates (``0.001`` for a file in millimetres).
+        repair: fix holes, winding and degenerate faces instead of refusing the mesh.
+
+    Returns:
+        The validated, immutable mesh. Loads are cached, so loading twice costs nothing.
+
+    Raises:
+        AssetNotFound: neither a bundled name nor an existing file (lists the bundled names).
+        MeshError: the file cannot be read or its geometry is unusable (see
+            :func:`mesh_from_trimesh`).
+    """
+    if not (np.isfinite(scale) and scale > 0):
+        raise ConfigError("scale", f"must be a positive finite factor, got {scale}")
+    path = object_mesh(path_or_name)
+    name = str(path_or_name) if str(path_or_name) in list_objects() else path.stem
+    stat = path.stat()
+    return _load_cached(path, stat.st_mtime_ns, stat.st_size, float(scale), bool(repair), name)
+
+
+@lru_cache(maxsize=32)
+def _load_cached(path: Path, _mtime: int, _size: int, scale: float, repair: bool,
+                 name: str) -> ObjectMesh:
+    try:
+        loaded = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types; wrap them with the file's name
+        raise MeshError(path, f"cannot read the mesh file ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise MeshError(path, f"the file holds no triangle mesh (got {type(loaded).__name__})")
+    if scale != 1.0:
+        loaded.apply_scale(scale)
+    return mesh_from_trimesh(loaded, name, path=path, repair=repair)
+
+
+__all__ = ["ObjectMesh", "geometry_sha256", "load_mesh", "mesh_from_trimesh"]
