@@ -31,6 +31,8 @@ _LAZY = {
     "plan_grasps": "graspkit.planner",
     "GraspPlan": "graspkit.planner",
     "servo_step": "graspkit.servo",
+    "Mission": "graspkit.mission",
+    "MissionConfig": "graspkit.mission",
 }
 
 __all__ = ["__version__", *_LAZY]

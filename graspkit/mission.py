@@ -18,6 +18,7 @@ The module is pure (no threads, no clocks): the caller passes the time ``t`` [s]
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -155,7 +156,9 @@ class StateMachine:
         try:
             self._state: Enum = self.initial if state is None else kind(state)
         except ValueError:
-            raise UnknownNameError(f"{self.name} state", str(state), (s.value for s in kind)) from None
+            raise UnknownNameError(
+                f"{self.name} state", str(state), (s.value for s in kind)
+            ) from None
         self._t = -np.inf
         self._history: list[Transition] = []
 
@@ -190,7 +193,7 @@ class StateMachine:
             InvalidSignal: in strict mode, when the table has no entry for (state, signal).
             ConfigError: when ``t`` is not finite or earlier than the last handled signal.
         """
-        signal = Signal(signal)
+        signal = _signal(signal)
         t = _check_time(t, self._t, self.name)
         target = self.table.get((self._state, signal))
         if target is None and self.strict:
@@ -219,6 +222,13 @@ class StateMachine:
 
     def _on_accept(self, signal: Signal, payload: Any) -> None:
         """Hook for machines that keep a signal's data (validated before the state changes)."""
+
+
+def _signal(value: Signal | str) -> Signal:
+    try:
+        return Signal(value)
+    except ValueError:
+        raise UnknownNameError("signal", str(value), (s.value for s in Signal)) from None
 
 
 def _check_time(t: float, last: float, who: str) -> float:
@@ -479,6 +489,8 @@ class Mission:
         self._near = False  # latched `near` from the UAV tracker while it keeps tracking
         self._pending_resume = False
         self.watchdog_trips: list[float] = []
+        # the fallback monitor may emit `unreachable` from its own thread while the loop steps
+        self._lock = threading.RLock()
 
     # --- reading ---------------------------------------------------------------------------------
 
@@ -503,6 +515,11 @@ class Mission:
         return self.global_.state is GlobalState.DONE
 
     @property
+    def time(self) -> float:
+        """Time [s] of the latest ``step`` or ``emit`` (0 before the first)."""
+        return 0.0 if self._t == -np.inf else float(self._t)
+
+    @property
     def last_estimate_time(self) -> float | None:
         """Time [s] of the latest object estimate (a ``found`` counts as one), or None."""
         return self._last_estimate
@@ -522,30 +539,41 @@ class Mission:
 
     # --- driving ---------------------------------------------------------------------------------
 
-    def emit(self, signal: Signal | str, t: float, payload: Any = None) -> list[Transition]:
+    def emit(
+        self, signal: Signal | str, t: float | None = None, payload: Any = None
+    ) -> list[Transition]:
         """Deliver an external ``signal`` at ``t`` [s] to the machines in :data:`ROUTES`.
+
+        ``t=None`` stamps the signal with the mission's current time (the latest ``step`` or
+        ``emit``), which is what a monitor thread without the loop's clock should use.
 
         Returns every transition it caused, reactions included, in handling order. In strict mode
         the signal is refused as a whole (nothing changes) unless every receiver accepts it.
 
+        Safe to call from another thread (the fallback monitor) while the loop calls :meth:`step`.
+
         Raises:
             InvalidSignal: strict mode and a receiver cannot take the signal.
+            UnknownNameError: ``signal`` is not a :class:`Signal` name.
         """
-        signal = Signal(signal)
-        t = _check_time(t, self._t, "mission")
-        receivers = [self.machines[name] for name in ROUTES[signal]]
-        if self.config.strict:
+        signal = _signal(signal)
+        with self._lock:
+            if t is None:
+                t = self.time
+            t = _check_time(t, self._t, "mission")
+            receivers = [self.machines[name] for name in ROUTES[signal]]
+            if self.config.strict:
+                for m in receivers:
+                    if not m.accepts(signal):
+                        m.handle(signal, t)  # raises InvalidSignal with the machine's evidence
+            if signal is Signal.APPROACHING and payload is None:
+                payload = self.config.waypoint
+            self._t = t
+            out: list[Transition] = []
             for m in receivers:
-                if not m.accepts(signal):
-                    m.handle(signal, t)  # raises InvalidSignal with the machine's evidence
-        if signal is Signal.APPROACHING and payload is None:
-            payload = self.config.waypoint
-        self._t = t
-        out: list[Transition] = []
-        for m in receivers:
-            out += self._dispatch(deque([(m.name, signal, payload)]), t, routed=False)
-        out += self._forward_near(t)
-        return out
+                out += self._dispatch(deque([(m.name, signal, payload)]), t, routed=False)
+            out += self._forward_near(t)
+            return out
 
     def step(self, t: float, *, estimate: bool = False) -> list[Transition]:
         """Advance to tick ``t`` [s]; ``estimate`` says an object pose estimate arrived.
@@ -553,19 +581,20 @@ class Mission:
         Runs the watchdog: on the tick the estimate becomes older than ``watchdog_timeout`` the arms
         get ``home`` and the planner ``lost`` (back to servoing) once; a new estimate re-arms it.
         """
-        t = _check_time(t, self._t, "mission")
-        self._t = t
-        if estimate:
-            self._last_estimate = t
-            self._tripped = False
-        out: list[Transition] = []
-        if not self._tripped and self.arms_should_home(t):
-            self._tripped = True
-            self.watchdog_trips.append(t)
-            todo = deque([("arms", Signal.HOME, None), ("planner", Signal.LOST, None)])
-            out += self._dispatch(todo, t, routed=True)
-        out += self._forward_near(t)
-        return out
+        with self._lock:
+            t = _check_time(t, self._t, "mission")
+            self._t = t
+            if estimate:
+                self._last_estimate = t
+                self._tripped = False
+            out: list[Transition] = []
+            if not self._tripped and self.arms_should_home(t):
+                self._tripped = True
+                self.watchdog_trips.append(t)
+                todo = deque([("arms", Signal.HOME, None), ("planner", Signal.LOST, None)])
+                out += self._dispatch(todo, t, routed=True)
+            out += self._forward_near(t)
+            return out
 
     def _dispatch(
         self, todo: deque[tuple[str, Signal, Any]], t: float, *, routed: bool

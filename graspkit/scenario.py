@@ -276,6 +276,11 @@ class EstimateTrace:
         k = np.searchsorted(self.arrival_times[got], ts, side="right") - 1
         return np.where(k >= 0, got[np.maximum(k, 0)] if got.size else -1, -1).astype(np.int64)
 
+    def arrived_between(self, t0: float, t1: float) -> IntArray:
+        """Indices of the received estimates arriving in ``(t0, t1]`` [s] (one loop tick)."""
+        hit = self.received & (self.arrival_times > t0) & (self.arrival_times <= t1)
+        return np.flatnonzero(hit).astype(np.int64)
+
     def age(self, t: ArrayLike) -> FloatArray:
         """Age [s] at ``t`` of the newest available estimate (since its capture), inf if none."""
         ts = _times(t)

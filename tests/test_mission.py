@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from graspkit.errors import ConfigError, InvalidSignal, UnknownNameError
 from graspkit.mission import (
@@ -313,3 +317,58 @@ def test_the_mission_doc_embeds_the_generated_tables() -> None:
         for (state, signal), target in cls.table.items():
             assert f"| `{state.value}` | `{signal.value}` | `{target.value}` |" in text
     assert text in DOC.read_text(), "regenerate docs/mission.md: python scripts/gen_mission_doc.py"
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(list(Signal)), st.booleans()), max_size=40))
+def test_after_any_signal_sequence_an_e_stop_stops_the_arms_and_holds_the_uav(
+    events: list[tuple[Signal, bool]],
+) -> None:
+    m = Mission(MissionConfig(waypoint=(1.0, 0.0, 2.0)))
+    for k, (signal, estimate) in enumerate(events):
+        t = 0.1 * k
+        m.step(t, estimate=estimate)
+        for tr in m.emit(signal, t):
+            assert tr.to_state in type(tr.from_state)  # states stay within their machine
+    airborne = m.uav.state is not UavState.IDLE
+    trs = m.emit(Signal.E_STOP, 0.1 * len(events))
+    assert trs[0].machine == "arms" and m.arms.state is ArmsState.EMERGENCY_STOP
+    assert m.uav.state is (UavState.HOVER if airborne else UavState.IDLE)
+    assert not m.arms_should_home(1e9)
+    times = [tr.t for tr in m.history]
+    assert times == sorted(times)
+
+
+def test_signals_from_a_monitor_thread_interleave_safely_with_the_loop() -> None:
+    m = _run(NOMINAL[:6])
+    stop = threading.Event()
+
+    def monitor() -> None:
+        while not stop.is_set():
+            m.emit(Signal.UNREACHABLE)  # stamped with the loop's current time
+
+    def switches() -> int:
+        return sum(tr.signal is Signal.UNREACHABLE and tr.accepted for tr in m.planner.history)
+
+    th = threading.Thread(target=monitor)
+    th.start()
+    deadline = time.monotonic() + 10.0
+    k = 0
+    try:
+        while (k < 2000 or switches() < 10) and time.monotonic() < deadline:
+            k += 1
+            m.step(8.0 + k * 1e-3, estimate=True)
+    finally:
+        stop.set()
+        th.join()
+    # every switch went back to servoing and straight on to approaching (near is latched)
+    assert switches() >= 10
+    assert m.planner.state is PlannerState.APPROACHING
+    times = [tr.t for tr in m.history]
+    assert times == sorted(times)
+
+
+def test_an_unknown_signal_name_lists_the_valid_ones() -> None:
+    with pytest.raises(UnknownNameError, match="e_stop"):
+        Mission().emit("explode", 0.0)
+    assert Mission().time == 0.0

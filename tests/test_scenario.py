@@ -334,3 +334,15 @@ def test_exp_so3_inverts_log_so3() -> None:
     )
     np.testing.assert_allclose(log_so3(exp_so3(v)), v, atol=1e-9)
     np.testing.assert_allclose(exp_so3(np.zeros(3)), np.eye(3))
+
+
+def test_arrivals_per_tick_partition_the_received_estimates() -> None:
+    trace = EstimateStream(rate=30.0, latency=0.045, dropout=0.25, seed=4).generate(_truth, 4.0)
+    ticks = np.arange(0.0, 4.2, 1.0 / 90.0)  # a 90 Hz loop over a 30 Hz camera
+    got = np.concatenate([trace.arrived_between(a, b) for a, b in zip(ticks[:-1], ticks[1:])])
+    np.testing.assert_array_equal(got, np.flatnonzero(trace.received))
+    # the newest arrival of a tick is what latest() reports at its end
+    for a, b in zip(ticks[:-1], ticks[1:]):
+        idx = trace.arrived_between(a, b)
+        if idx.size:
+            assert trace.latest(b) == idx[-1]
