@@ -166,3 +166,21 @@ class MeshScaleError(MeshError):
         self.extent = extent
         self.suggested_scale = suggested_scale
         super().__init__(path, reason)
+
+
+# --- visualisation ----------------------------------------------------------------------------------
+
+
+class BrowserError(GraspkitError):
+    """A headless browser is missing or failed to render a page."""
+
+
+class BrowserNotFound(BrowserError):
+    """No Chromium executable was found; the message names the ones tried and how to install one."""
+
+    def __init__(self, tried: Iterable[str]) -> None:
+        self.tried = list(tried)
+        super().__init__(
+            f"no headless Chromium found (tried {', '.join(self.tried)}); install one with "
+            "'apt-get install -y chromium' or set GRASPKIT_CHROMIUM to its path"
+        )
