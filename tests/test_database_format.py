@@ -35,7 +35,7 @@ def synthetic_columns(n_pairs: int, n_candidates: int, seed: int = 0) -> dict[st
     rng = np.random.default_rng(seed)
     out = {}
     for name, (base, shape) in fmt.SCHEMA.items():
-        rows = n_pairs if name.startswith("pairs/") else n_candidates
+        rows = {"mesh": 4, "pairs": n_pairs}.get(name.split("/")[0], n_candidates)
         if base == "|b1":
             out[name] = rng.random((rows, *shape)) < 0.5
         elif "i" in base:
@@ -266,7 +266,7 @@ _WRITER = textwrap.dedent(
     from graspkit.database import format as fmt
     n = {n}
     columns = {{
-        name: (np.ones((n if not name.startswith("pairs/") else 1, *shape), dtype=base))
+        name: (np.ones((n if name.split("/")[0] in ("candidates", "quality") else 1, *shape), dtype=base))
         for name, (base, shape) in fmt.SCHEMA.items()
     }}
     columns["candidates/pair_index"][:] = 0

@@ -143,7 +143,7 @@ def build_database(
     seconds["total"] = time.perf_counter() - start
     meta = _metadata(mesh, gripper, params, config, pairs, candidates)
     meta["build_seconds"] = {k: round(v, 6) for k, v in seconds.items()}
-    return GraspDatabase.from_results(pairs, candidates, quality, meta)
+    return GraspDatabase.from_results(mesh, pairs, candidates, quality, meta)
 
 
 def _score(candidates: GraspCandidates, mesh: ObjectMesh, config: Any, progress: bool) -> GraspQuality:

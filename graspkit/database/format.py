@@ -79,9 +79,11 @@ SECTION_DTYPE = np.dtype(
 )
 _FIXED = 16  # magic + version + header_size
 
-#: Column name -> (little-endian dtype, shape of one row). Columns sharing the prefix before "/"
-#: form a group (pairs, candidates, quality) and have the same number of rows.
+#: Column name -> (little-endian dtype, shape of one row). The prefix before "/" names the
+#: section group (mesh, pairs, candidates, quality); see :func:`row_group` for equal row counts.
 SCHEMA: dict[str, tuple[str, tuple[int, ...]]] = {
+    "mesh/vertices": ("<f8", (3,)),
+    "mesh/faces": ("<i8", (3,)),
     "pairs/points": ("<f8", (2, 3)),
     "pairs/normals": ("<f8", (2, 3)),
     "pairs/width": ("<f8", ()),
@@ -100,6 +102,17 @@ SCHEMA: dict[str, tuple[str, tuple[int, ...]]] = {
 }
 
 Columns = dict[str, AnyArray]
+
+
+def row_group(name: str) -> str:
+    """Columns with the same row group have the same number of rows.
+
+    The mesh's vertices and faces are counted apart; a candidate and its quality share a row.
+    """
+    group = name.split("/")[0]
+    if group == "mesh":
+        return name
+    return "candidates" if group == "quality" else group
 
 
 def column_dtype(name: str) -> np.dtype:
@@ -139,8 +152,7 @@ def prepare_columns(columns: Mapping[str, Any]) -> Columns:
             raise ConfigError(name, f"rows of shape {a.shape[1:]}, expected {shape}")
         if not np.can_cast(a.dtype, base, casting="same_kind") or (a.dtype.kind == "b") != (base == "|b1"):
             raise ConfigError(name, f"dtype {a.dtype} cannot be stored as {base}")
-        group = name.split("/")[0]
-        first = rows.setdefault(group, (len(a), name))
+        first = rows.setdefault(row_group(name), (len(a), name))
         if first[0] != len(a):
             raise ConfigError(name, f"{len(a)} rows, but {first[1]} has {first[0]}")
         out[name] = np.ascontiguousarray(a, dtype=base)
@@ -343,8 +355,7 @@ def decode(buffer: Buffer, where: str = "<bytes>", *, verify: bool = True) -> tu
             raise CorruptDatabase(where, f"section {name} ends at byte {offset + nbytes}, the file at {len(buf)}")
         else:
             part = buf[offset : offset + nbytes]
-        group = name.split("/")[0]
-        first = rows.setdefault(group, (n_rows, name))
+        first = rows.setdefault(row_group(name), (n_rows, name))
         if first[0] != n_rows:
             raise CorruptDatabase(where, f"section {name} has {n_rows} rows, {first[1]} has {first[0]}")
         array = np.frombuffer(part, dtype.base, n_rows * max(1, int(np.prod(dtype.shape))))

@@ -31,7 +31,7 @@ if TYPE_CHECKING:
     from graspkit.contacts import ContactPairs
     from graspkit.gripper import Gripper
     from graspkit.mesh import ObjectMesh
-    from graspkit.quality import GraspQuality
+    from graspkit.quality import GraspQuality, QualityConfig
 
 #: Quality columns :meth:`GraspDatabase.top` can rank by (all "higher is better").
 METRICS = ("ferrari_canny", "task", "volume")
@@ -79,6 +79,7 @@ class GraspDatabase:
 
     def __init__(self, meta: Mapping[str, Any], columns: Mapping[str, np.ndarray], *, path: str | Path | None = None) -> None:
         self.path = None if path is None else Path(path)
+        self._mesh: ObjectMesh | None = None
         where = str(path) if path is not None else "<memory>"
         self.meta: dict[str, Any] = copy.deepcopy(dict(meta))
         # schema dtypes in memory too, so a built and a loaded database are byte-identical
@@ -93,17 +94,19 @@ class GraspDatabase:
     @classmethod
     def from_results(
         cls,
+        mesh: ObjectMesh,
         pairs: ContactPairs,
         candidates: GraspCandidates,
         quality: GraspQuality,
         meta: Mapping[str, Any],
     ) -> GraspDatabase:
         """A database from pipeline results (object frame) and metadata; counts are filled in."""
-        columns = _columns_from_results(pairs, candidates, quality)
+        columns = _columns_from_results(mesh, pairs, candidates, quality)
         meta = dict(meta)
         meta["counts"] = _counts(columns)
         db = cls(meta, columns)
         db.__dict__.update(pairs=pairs, candidates=candidates, quality=quality)  # reuse, no rebuild
+        db._mesh = mesh
         return db
 
     @classmethod
@@ -159,6 +162,7 @@ class GraspDatabase:
         db = cls(meta, columns, path=path)
         if mesh is not None:
             db.check_mesh(mesh)
+            db._mesh = mesh
         return db
 
     @classmethod
@@ -191,6 +195,40 @@ class GraspDatabase:
                 where, f"built for mesh sha256 {self.mesh_sha256} ({self.meta.get('mesh_file')}), "
                 f"given mesh {mesh.name!r} has sha256 {mesh.sha256}",
             )  # fmt: skip
+
+    def mesh(self) -> ObjectMesh:
+        """The object mesh: the one given to ``build``/``load``, else the bundled object of the same
+        name if its geometry matches, else the geometry stored in the file (``path`` ``None``)."""
+        if self._mesh is not None:
+            return self._mesh
+        from graspkit.errors import AssetNotFound, MeshError
+        from graspkit.mesh import load_mesh, mesh_from_trimesh
+
+        name = str(self.meta.get("mesh_name") or "mesh")
+        try:
+            bundled = load_mesh(name)
+            if bundled.sha256 == self.mesh_sha256:
+                self._mesh = bundled
+                return bundled
+        except (AssetNotFound, MeshError):
+            pass
+        import trimesh
+
+        stored = trimesh.Trimesh(
+            np.array(self.columns["mesh/vertices"]), np.array(self.columns["mesh/faces"]), process=False
+        )
+        mesh = mesh_from_trimesh(stored, name)
+        self.check_mesh(mesh)
+        self._mesh = mesh
+        return mesh
+
+    @property
+    def quality_config(self) -> QualityConfig:
+        """The contact model the quality columns were computed with."""
+        from graspkit.quality import QualityConfig
+
+        model = self.meta.get("quality_model") or {}
+        return QualityConfig(mu=float(model["mu"]), edges=int(model["edges"]), soft_mu=float(model["soft_mu"]))
 
     def content_hash(self) -> str:
         """sha256 over the metadata (minus creation time and timings) and every column's bytes.
@@ -322,11 +360,14 @@ class GraspDatabase:
         if index.ndim != 1 or (len(index) and (index.min() < -len(self) or index.max() >= len(self))):
             raise ConfigError("index", f"expected 1-D rows in [0, {len(self)}), got shape {index.shape}")
         columns = {
-            name: a if name.startswith("pairs/") else a[index] for name, a in self.columns.items()
+            name: a[index] if name.split("/")[0] in ("candidates", "quality") else a
+            for name, a in self.columns.items()
         }  # fmt: skip
         meta = copy.deepcopy(self.meta)
         meta["counts"] = _counts(columns)
-        return GraspDatabase(meta, columns, path=None)
+        db = GraspDatabase(meta, columns, path=None)
+        db._mesh = self._mesh
+        return db
 
     def transformed(self, T_frame_object: Transform) -> TransformedGrasps:
         """Every candidate's TCP pose, contacts and normals in another frame, in one vectorised step.
@@ -358,17 +399,16 @@ def _counts(columns: Mapping[str, np.ndarray]) -> dict[str, int]:
 
 
 def _check_consistency(meta: dict[str, Any], columns: Mapping[str, np.ndarray], where: str) -> None:
-    """Cross-section checks the byte layout cannot make: counts, pair indices, required keys."""
-    if len(columns["candidates/width"]) != len(columns["quality/force_closure"]):
-        raise CorruptDatabase(
-            where, f"{len(columns['candidates/width'])} candidates but "
-            f"{len(columns['quality/force_closure'])} quality rows",
-        )  # fmt: skip
+    """Checks the byte layout cannot make: metadata counts, index ranges, required keys."""
     if not isinstance(meta.get("mesh_sha256"), str):
         raise CorruptDatabase(where, "metadata has no 'mesh_sha256' string")
     counts = _counts(columns)
     if meta.get("counts") != counts:
         raise CorruptDatabase(where, f"metadata counts {meta.get('counts')}, sections hold {counts}")
+    faces = columns["mesh/faces"]
+    if len(faces) and (int(faces.min()) < 0 or int(faces.max()) >= len(columns["mesh/vertices"])):
+        raise CorruptDatabase(where, f"mesh faces index vertices up to {int(faces.max())}, "
+                              f"only {len(columns['mesh/vertices'])} stored")  # fmt: skip
     index = columns["candidates/pair_index"]
     if len(index) and (int(index.min()) < 0 or int(index.max()) >= counts["pairs"]):
         raise CorruptDatabase(
@@ -377,9 +417,9 @@ def _check_consistency(meta: dict[str, Any], columns: Mapping[str, np.ndarray], 
         )  # fmt: skip
 
 
-def _columns_from_results(pairs: Any, candidates: Any, quality: Any) -> dict[str, np.ndarray]:
+def _columns_from_results(mesh: Any, pairs: Any, candidates: Any, quality: Any) -> dict[str, np.ndarray]:
     """Columns of :data:`~graspkit.database.format.SCHEMA` from the pipeline's result objects."""
-    source = {"pairs": pairs, "candidates": candidates, "quality": quality}
+    source = {"mesh": mesh, "pairs": pairs, "candidates": candidates, "quality": quality}
     columns = {}
     for name in fmt.SCHEMA:
         group, field = name.split("/")
