@@ -129,13 +129,11 @@ def sample_workspace(robot: Robot, arm: str, samples: int = 20000, *,
 
 def _draw_airframe(ax: object, robot: Robot, view: tuple[int, int]) -> None:
     """Outline of the body-fixed collision geometry (airframe, safe volume) in one projection."""
-    import pinocchio as pin
-
-    pin.updateGeometryPlacements(robot.model, robot.data, robot.collision_model, robot.collision_data, robot.home)
     for k, geom in enumerate(robot.collision_model.geometryObjects):
-        if geom.parentJoint != 0:
+        if geom.parentJoint != 0:  # moves with a joint: part of an arm
             continue
-        T = robot.collision_data.oMg[k].homogeneous
+        # body-fixed geometry: its placement relative to the root joint is its pose in ``body``
+        T = geom.placement.homogeneous
         if robot.geometry_link(k) in robot.safe_volume_links and hasattr(geom.geometry, "radius"):
             pts = _cylinder_points(geom.geometry)
             style: dict[str, object] = {"color": "red", "lw": 1.0, "ls": "--"}
