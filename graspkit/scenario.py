@@ -255,12 +255,18 @@ class EstimateTrace:
     received: BoolArray
     T_body_object: Transform
     T_true: Transform
+    _got: IntArray = field(init=False, repr=False)
+    _got_arrivals: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("capture_times", "arrival_times", "received", "T_body_object", "T_true"):
             a = np.array(getattr(self, name))
             a.flags.writeable = False
             object.__setattr__(self, name, a)
+        # received frames and their arrivals, cached: latest() runs every loop tick
+        got = np.flatnonzero(self.received).astype(np.int64)
+        object.__setattr__(self, "_got", got)
+        object.__setattr__(self, "_got_arrivals", self.arrival_times[got])
 
     def __len__(self) -> int:
         return len(self.capture_times)
@@ -271,10 +277,12 @@ class EstimateTrace:
         Vectorised: a scalar ``t`` gives a 0-d array, ``(m,)`` times give ``(m,)`` indices.
         """
         ts = _times(t)
-        got = np.flatnonzero(self.received)
+        got = self._got
         # constant latency keeps arrivals in capture order, so a sorted search finds the newest
-        k = np.searchsorted(self.arrival_times[got], ts, side="right") - 1
-        return np.where(k >= 0, got[np.maximum(k, 0)] if got.size else -1, -1).astype(np.int64)
+        k = np.searchsorted(self._got_arrivals, ts, side="right") - 1
+        if not got.size:
+            return np.full(np.shape(ts), -1, dtype=np.int64)
+        return np.where(k >= 0, got[np.maximum(k, 0)], -1).astype(np.int64)
 
     def arrived_between(self, t0: float, t1: float) -> IntArray:
         """Indices of the received estimates arriving in ``(t0, t1]`` [s] (one loop tick)."""

@@ -346,3 +346,10 @@ def test_arrivals_per_tick_partition_the_received_estimates() -> None:
         idx = trace.arrived_between(a, b)
         if idx.size:
             assert trace.latest(b) == idx[-1]
+
+
+def test_a_trace_without_any_received_frame_never_has_an_estimate() -> None:
+    trace = EstimateStream(blackouts=((0.0, 10.0),)).generate(_truth, 1.0)
+    np.testing.assert_array_equal(trace.latest([0.5, 2.0]), [-1, -1])
+    assert trace.latest(0.5) == -1 and np.isinf(trace.age(0.5))
+    assert trace.arrived_between(0.0, 5.0).size == 0
