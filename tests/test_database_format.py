@@ -100,6 +100,13 @@ def test_file_round_trip_gives_read_only_views_of_the_memory_map(tmp_path: Path,
         back["candidates/roll"][0] = 1.0
 
 
+def test_written_files_get_the_mode_of_a_plain_open_not_the_private_temp_mode(tmp_path: Path, small_file) -> None:
+    _, meta, columns = small_file
+    fmt.write_file(tmp_path / "x.gkdb", meta, columns)
+    (tmp_path / "plain").write_bytes(b"")
+    assert (tmp_path / "x.gkdb").stat().st_mode == (tmp_path / "plain").stat().st_mode
+
+
 def test_sections_start_on_aligned_offsets(small_file) -> None:
     data, _, _ = small_file
     header = np.frombuffer(data, fmt.HEADER_DTYPE, 1)[0]
