@@ -16,7 +16,13 @@ from graspkit.assets import bundled_database, list_objects
 from graspkit.database import GraspDatabase, cached, read_metadata
 from graspkit.database import build as build_mod
 from graspkit.database import format as fmt
-from graspkit.errors import ConfigError, CorruptDatabase, DatabaseError, MeshMismatch, UnknownNameError
+from graspkit.errors import (
+    ConfigError,
+    CorruptDatabase,
+    DatabaseError,
+    MeshMismatch,
+    UnknownNameError,
+)
 from graspkit.gripper import load_gripper
 from graspkit.mesh import load_mesh
 from graspkit.transforms import make_transform, transform_points
