@@ -1,0 +1,164 @@
+"""Constrained IK step: a small QP over the joint step of one or both arms.
+
+    min_Δθ  ‖J Δθ − e‖²_W + λ‖Δθ‖²
+    s.t.    q_min − q <= Δθ <= q_max − q                      (joint position limits)
+            |Δθ| <= s · v_max · dt                           (joint velocity limits)
+            nᵀ(J_b(p_b) − J_a(p_a)) Δθ >= −ξ dt (d − d_safe)/(d_influence − d_safe)
+                                                              (velocity dampers, d < d_influence)
+
+``d``, the witness points ``p_a`` (on the moving arm link), ``p_b`` and the unit normal ``n``
+(from a to b) come from :meth:`CollisionScene.distances`; ``J(p)`` is the Jacobian of the point
+``p`` fixed to its link. With ξ·dt <= d_influence − d_safe each step keeps
+``d_next >= d_safe + (1 − ξ dt/(d_influence − d_safe))(d − d_safe) >= d_safe`` to first order.
+Solved through qpsolvers (dense; the default solver is chosen in ``docs/ik.md``); the solution is
+clipped to the box so numerical tolerances of the solver never leave the limits.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from graspkit.errors import ConfigError
+from graspkit.ik.config import DEFAULT_CONFIG, IKConfig, IKResult
+from graspkit.ik.task import IKTask, coerce_task, task_residual
+from graspkit.typed import FloatArray
+
+
+def build_qp(
+    robot: Any,
+    arms: Sequence[str],
+    q: FloatArray,
+    tasks: Sequence[IKTask],
+    config: IKConfig,
+    *,
+    scene: Any = None,
+    T_body_object: Any = None,
+    dt: float | None = None,
+) -> dict[str, Any]:
+    """The QP of one step (for inspection and tests): ``P, c, G, h, lb, ub`` and bookkeeping.
+
+    Returns:
+        dict with ``P (n, n)``, ``c (n,)``, ``G (k, n)`` or ``None``, ``h (k,)`` or ``None``,
+        ``lb``, ``ub`` (n,), ``q_indices (n,)`` (where Δθ goes in ``q``), ``position_error``,
+        ``orientation_error`` (worst arm), ``converged`` and ``distances`` (the constrained pairs).
+    """
+    dt = config.dt if dt is None else float(dt)
+    q_idx = np.concatenate([robot.arm_q_indices(a) for a in arms])
+    v_idx = np.concatenate([robot.arm_v_indices(a) for a in arms])
+    n = len(q_idx)
+    Js, es = [], []
+    pe_max = re_max = 0.0
+    converged = True
+    col = 0
+    for arm, task in zip(arms, tasks):
+        T, J = robot.tcp_pose_and_jacobian(arm, q)
+        e, Jt, pe, re = task_residual(task, T, J)
+        converged &= pe <= config.tol_position and re <= config.tol_orientation
+        pe_max, re_max = max(pe_max, pe), max(re_max, re)
+        block = np.zeros((len(e), n))
+        block[:, col : col + J.shape[1]] = Jt * task.sqrt_weights[:, None]
+        col += J.shape[1]
+        Js.append(block)
+        es.append(e * task.sqrt_weights)
+    Jw = np.vstack(Js)
+    ew = np.concatenate(es)
+    P = Jw.T @ Jw + config.qp_damping * np.eye(n)
+    c = -Jw.T @ ew
+    vmax = config.velocity_scale * robot.velocity_limit[v_idx] * dt
+    lb = np.maximum(robot.lower[q_idx] - q[q_idx], -vmax)
+    ub = np.minimum(robot.upper[q_idx] - q[q_idx], vmax)
+    G = h = dist = None
+    if scene is not None:
+        dist = scene.distances(q, T_body_object, arms=tuple(arms), max_distance=config.d_influence)
+        if len(dist.distance):
+            G, h = _damper_rows(robot, q, v_idx, dist, scene.d_safe, config, dt)
+    return dict(P=P, c=c, G=G, h=h, lb=lb, ub=ub, q_indices=q_idx, position_error=pe_max,
+                orientation_error=re_max, converged=converged, distances=dist)
+
+
+def _damper_rows(
+    robot: Any, q: FloatArray, v_idx: np.ndarray, dist: Any, d_safe: float, config: IKConfig, dt: float
+) -> tuple[FloatArray, FloatArray]:
+    model, data = robot.model, robot.data
+    pin.computeJointJacobians(model, data, q)
+    span = config.d_influence - d_safe
+    if span <= 0:
+        raise ConfigError("d_influence", f"must exceed the scene's d_safe={d_safe}, got {config.d_influence}")
+    rows = np.zeros((len(dist.distance), len(v_idx)))
+    for k in range(len(dist.distance)):
+        Ja = _point_jacobian(model, data, int(dist.joint_a[k]), dist.p_a[k])
+        Jb = _point_jacobian(model, data, int(dist.joint_b[k]), dist.p_b[k])
+        rows[k] = dist.normal[k] @ (Ja - Jb)[:, v_idx]
+    gain = min(config.xi * dt / span, 1.0)
+    h = gain * (dist.distance - d_safe)
+    return rows, h
+
+
+def _point_jacobian(model: pin.Model, data: pin.Data, joint: int, p: FloatArray) -> FloatArray:
+    """(3, nv) Jacobian of a point fixed to ``joint``'s body, in body (root) axes."""
+    if joint == 0:
+        return np.zeros((3, model.nv))
+    J = pin.getJointJacobian(model, data, joint, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    r = p - data.oMi[joint].translation
+    # v_p = v_o + ω × r = v_o − r × ω
+    return J[:3] - np.cross(r, J[3:], axisa=0, axisb=0, axisc=0)
+
+
+def qp_step(
+    robot: Any,
+    arm: str | Sequence[str],
+    q: Any,
+    target: IKTask | Any,
+    config: IKConfig = DEFAULT_CONFIG,
+    *,
+    scene: Any = None,
+    T_body_object: Any = None,
+    dt: float | None = None,
+) -> IKResult:
+    """One QP IK step for one arm, or for several arms in one QP (``arm=("left", "right")`` with
+    one target per arm).
+
+    Args:
+        robot: a :class:`~graspkit.robot.Robot`.
+        arm: arm name or a tuple of arm names.
+        q: (nq,) current configuration.
+        target: an :class:`IKTask` / (4, 4) target, or a sequence of them (one per arm).
+        config: weights, damping, velocity and damper settings, solver name.
+        scene: a :class:`~graspkit.collision.CollisionScene`: adds the velocity dampers of every
+            pair of the arms closer than ``config.d_influence``.
+        T_body_object: object pose for the scene.
+        dt: step period [s] (default ``config.dt``).
+
+    Returns:
+        :class:`IKResult` (errors of the worst arm at the input ``q``); ``reason="infeasible"``
+        with ``q`` unchanged when the QP has no solution.
+    """
+    import qpsolvers
+
+    arms = (arm,) if isinstance(arm, str) else tuple(arm)
+    if isinstance(arm, str):
+        targets = [target]
+    else:
+        targets = list(target)  # type: ignore[arg-type]
+        if len(targets) != len(arms):
+            raise ConfigError("target", f"expected one target per arm ({len(arms)}), got {len(targets)}")
+    tasks = [coerce_task(t, robot.arm(a).dof) for a, t in zip(arms, targets)]
+    q = robot.check_q(q)
+    qp = build_qp(robot, arms, q, tasks, config, scene=scene, T_body_object=T_body_object, dt=dt)
+    if qp["converged"]:
+        return IKResult(q.copy(), True, 0, qp["position_error"], qp["orientation_error"], "converged")
+    x = qpsolvers.solve_qp(qp["P"], qp["c"], qp["G"], qp["h"], lb=qp["lb"], ub=qp["ub"],
+                           solver=config.solver)
+    if x is None or not np.all(np.isfinite(x)):
+        return IKResult(q.copy(), False, 1, qp["position_error"], qp["orientation_error"], "infeasible")
+    x = np.minimum(np.maximum(x, qp["lb"]), qp["ub"])
+    q_next = q.copy()
+    q_next[qp["q_indices"]] += x
+    return IKResult(q_next, False, 1, qp["position_error"], qp["orientation_error"], "step")
+
+
+__all__ = ["build_qp", "qp_step"]
