@@ -14,13 +14,14 @@ touches ``points[:, 0]``) and z the approach axis; candidates stay in the object
 
 Collision test. Each gripper box is probed by line segments lying on its faces (a square lattice
 of spacing ``probe_spacing`` on every face, along the three box axes) plus its three centre
-lines. Every segment becomes one Embree ray started outside the object: the box intersects the
-object if a segment crosses the surface, or if a segment starts inside it (the signed crossings
-before the segment's start do not cancel), which also catches a box buried in the object. This is
-exact for the box surface along the probed lines, unlike point sampling (a 4 mm mug wall slips
-between sample points but not between crossing lines), and it reuses the vectorised ray caster.
-It can miss a feature that pokes into a box between probe lines by less than about half the
-spacing; ``probe_spacing`` trades that against time.
+lines; each segment is one first-hit Embree query clipped to the segment
+(:func:`graspkit.contacts.segments_cross`). A box collides when a segment touches the surface;
+a box none of whose segments does is either clear or buried in the object, and one inside test of
+its centre (:func:`graspkit.contacts.contains_points`) tells which. Lines are exact along their
+length, unlike point samples (a 4 mm mug wall slips between sample points spaced 5 mm apart, not
+between lines crossing it), and they reuse the vectorised Embree caster: one query per segment,
+no Python loop per pose. A feature that pokes into a box between probe lines by less than about
+half the spacing can be missed; ``probe_spacing`` trades that against time.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graspkit.contacts import ContactPairs, _merge, cast_rays
+from graspkit.contacts import ContactPairs, contains_points, segments_cross
 from graspkit.errors import ConfigError
 from graspkit.gripper import Gripper
 from graspkit.mesh import ObjectMesh
@@ -161,63 +162,36 @@ def probe_lines(extents: FloatArray, spacing: float) -> tuple[FloatArray, IntArr
     return np.vstack(starts), np.concatenate(axes)
 
 
-def _segments_hit(mesh: ObjectMesh, start: FloatArray, direction: FloatArray,
-                  length: FloatArray) -> BoolArray:
-    """Whether each segment (start, unit direction, length) touches the inside of the object."""
-    n = len(start)
-    lo, hi = np.asarray(mesh.bounds[0]), np.asarray(mesh.bounds[1])
-    # slab test against the object's box: segments that miss it cannot collide
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / direction
-        t1, t2 = (lo - start) * inv, (hi - start) * inv
-    t1 = np.where(np.isnan(t1), -np.inf, t1)
-    t2 = np.where(np.isnan(t2), np.inf, t2)
-    t_in = np.max(np.minimum(t1, t2), axis=1)
-    t_out = np.min(np.maximum(t1, t2), axis=1)
-    near = (t_in <= np.minimum(t_out, length)) & (t_out >= 0.0)
-    hit = np.zeros(n, dtype=bool)
-    idx = np.flatnonzero(near)
-    if len(idx) == 0:
-        return hit
-    margin = 0.01 * float(np.max(mesh.extents))
-    back = t_in[idx] - margin  # ray origin just outside the box, on the segment's line
-    origins = start[idx] + back[:, None] * direction[idx]
-    seg0, seg1 = -back, -back + length[idx]  # the segment along the ray
-    hits = cast_rays(mesh, origins, direction[idx])
-    tol = 1e-7 * float(np.max(mesh.extents))
-    ray, t, _, _, sign = _merge(mesh, hits, direction[idx], tol)
-    inside = (t >= seg0[ray]) & (t <= seg1[ray])
-    crossed = np.bincount(ray[inside], minlength=len(idx)) > 0
-    before = np.bincount(ray[t < seg0[ray]], weights=sign[t < seg0[ray]], minlength=len(idx))
-    hit[idx] = crossed | (before > 0.5)  # an unmatched entry before the start: starts inside
-    return hit
-
-
 def collision_free(mesh: ObjectMesh, T_object_tcp: FloatArray, aperture: FloatArray,
                    gripper: Gripper, *, probe_spacing: float = 0.005) -> BoolArray:
     """Whether the gripper at each pose (n, 4, 4) and aperture (n,) is clear of the object.
 
-    Fingers are tested first and the palm only for poses whose fingers are clear.
+    A box collides when one of its probe segments touches the surface; a box none of whose
+    segments does is either clear or buried in the object, which one inside test of its centre
+    tells apart. Fingers are tested first and the palm only for poses whose fingers are clear.
     """
+    T_object_tcp = np.asarray(T_object_tcp, dtype=np.float64)
     ext, centres = gripper.box_geometry(aperture)
     free = np.ones(len(T_object_tcp), dtype=bool)
-    for boxes in ((0, 1), (2,)):
-        for k in boxes:
-            idx = np.flatnonzero(free)
-            if len(idx) == 0:
-                return free
-            q, axis = probe_lines(ext[0, k], probe_spacing)
-            per_chunk = max(1, _CHUNK // len(q))
-            for c0 in range(0, len(idx), per_chunk):
-                sel = idx[c0:c0 + per_chunk]
-                R = T_object_tcp[sel, :3, :3]
-                local = centres[sel, k][:, None, :] + q[None]               # (s, L, 3) TCP frame
-                start = np.einsum("sij,slj->sli", R, local) + T_object_tcp[sel, None, :3, 3]
-                direction = np.moveaxis(R[:, :, axis], 1, 2)                # (s, L, 3)
-                length = np.broadcast_to(ext[0, k][axis], (len(sel), len(q)))
-                hit = _segments_hit(mesh, start.reshape(-1, 3), direction.reshape(-1, 3),
-                                    np.ascontiguousarray(length).reshape(-1))
-                free[sel] &= ~hit.reshape(len(sel), len(q)).any(axis=1)
+    for k in (0, 1, 2):
+        idx = np.flatnonzero(free)
+        if len(idx) == 0:
+            break
+        q, axis = probe_lines(ext[0, k], probe_spacing)
+        per_chunk = max(1, _CHUNK // len(q))
+        for c0 in range(0, len(idx), per_chunk):
+            sel = idx[c0:c0 + per_chunk]
+            R = T_object_tcp[sel, :3, :3]
+            p = T_object_tcp[sel, :3, 3]
+            centre = np.einsum("sij,sj->si", R, centres[sel, k]) + p         # (s, 3) object frame
+            start = np.einsum("sij,lj->sli", R, q) + centre[:, None, :]      # (s, L, 3)
+            direction = np.moveaxis(R[:, :, axis], 1, 2)                     # (s, L, 3)
+            length = np.broadcast_to(ext[0, k][axis], (len(sel), len(q)))
+            crossed = segments_cross(mesh, start.reshape(-1, 3), direction.reshape(-1, 3),
+                                     length.reshape(-1)).reshape(len(sel), len(q)).any(axis=1)
+            buried = np.zeros(len(sel), dtype=bool)
+            buried[~crossed] = contains_points(mesh, centre[~crossed])
+            free[sel] = ~(crossed | buried)
     return free
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from graspkit.errors import ConfigError
 from graspkit.mesh import ObjectMesh
-from graspkit.typed import ArrayLike, FloatArray, IntArray
+from graspkit.typed import ArrayLike, BoolArray, FloatArray, IntArray
 
 #: Duplicate hits closer than this fraction of the object's size along one ray are one crossing.
 MERGE_TOL = 1e-7
@@ -295,6 +295,76 @@ def _planes(mesh: ObjectMesh) -> tuple[FloatArray, FloatArray]:
     return n, np.einsum("ij,ij->i", n, p0)
 
 
+def segments_cross(mesh: ObjectMesh, starts: FloatArray, dirs: FloatArray,
+                   lengths: FloatArray) -> BoolArray:
+    """Whether each segment ``starts + t * dirs``, ``0 < t <= lengths`` touches the surface.
+
+    One first-hit Embree query per segment, its far distance clipped to the segment; segments
+    that miss the object's bounding box are not cast.
+
+    Args:
+        mesh: the object.
+        starts: (n, 3) segment starts [m].
+        dirs: (n, 3) unit directions.
+        lengths: (n,) segment lengths [m].
+    """
+    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
+    dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+    lengths = np.asarray(lengths, dtype=np.float64).reshape(-1)
+    lo, hi = np.asarray(mesh.bounds[0]), np.asarray(mesh.bounds[1])
+    with np.errstate(divide="ignore", invalid="ignore"):  # slab test; axis-parallel rays give inf
+        inv = 1.0 / dirs
+        t1, t2 = (lo - starts) * inv, (hi - starts) * inv
+    t1 = np.where(np.isnan(t1), -np.inf, t1)
+    t2 = np.where(np.isnan(t2), np.inf, t2)
+    t_in = np.minimum(t1, t2).max(axis=1)
+    t_out = np.maximum(t1, t2).min(axis=1)
+    near = np.flatnonzero((t_in <= np.minimum(t_out, lengths)) & (t_out >= 0.0))
+    out = np.zeros(len(starts), dtype=bool)
+    emb = _embree(mesh)
+    if len(near) == 0:
+        return out
+    if emb is None:  # pragma: no cover
+        hits = cast_rays(mesh, starts[near], dirs[near])
+        first = np.zeros(len(near), dtype=bool)
+        ok = hits.distance <= lengths[near][hits.ray_index]
+        first[hits.ray_index[ok & (hits.distance > 0)]] = True
+        out[near] = first
+        return out
+    scene, lo_s, scale = emb
+    q = scene.run(((starts[near] - lo_s) * scale).astype(np.float32), dirs[near].astype(np.float32),
+                  dists=(lengths[near] * scale).astype(np.float32))
+    out[near] = np.asarray(q) >= 0
+    return out
+
+
+#: Direction of the inside test's rays: oblique, so that they rarely run along edges or faces.
+_INSIDE_DIR = np.array([0.4395064455, 0.617598629942, 0.652231566745])
+
+
+def contains_points(mesh: ObjectMesh, points: FloatArray) -> BoolArray:
+    """Whether each point (n, 3) is inside the closed mesh (signed crossings of one ray each).
+
+    A ray comes from outside the object's box to the point; the point is inside when the entries
+    before it outnumber the exits. Points on the surface are undefined.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lo, hi = np.asarray(mesh.bounds[0]), np.asarray(mesh.bounds[1])
+    inside_box = np.flatnonzero(np.all((pts >= lo) & (pts <= hi), axis=1))
+    out = np.zeros(len(pts), dtype=bool)
+    if len(inside_box) == 0:
+        return out
+    d = _INSIDE_DIR / np.linalg.norm(_INSIDE_DIR)
+    back = float(np.linalg.norm(hi - lo)) * 1.01 + 1e-6  # from outside the box for any point in it
+    origins = pts[inside_box] - back * d
+    dirs = np.broadcast_to(d, origins.shape)
+    hits = cast_rays(mesh, origins, dirs)
+    ray, t, _, _, sign = _merge(mesh, hits, dirs, MERGE_TOL * float(np.max(mesh.extents)))
+    before = t < back
+    out[inside_box] = np.bincount(ray[before], weights=sign[before], minlength=len(origins)) > 0.5
+    return out
+
+
 def _merge(mesh: ObjectMesh, hits: RayHits, dirs: FloatArray, tol: float
            ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray, IntArray]:
     """Merge hits closer than ``tol`` along a ray into one signed crossing.
@@ -414,5 +484,5 @@ def generate_contacts(mesh: ObjectMesh, resolution: float = 0.015, *,
                       min_width=min_width, max_width=max_width)
 
 
-__all__ = ["ContactPairs", "ContactStats", "RayHits", "cast_rays", "generate_contacts",
-           "pair_folds", "ray_directions", "ray_grid"]
+__all__ = ["ContactPairs", "ContactStats", "RayHits", "cast_rays", "contains_points",
+           "generate_contacts", "pair_folds", "ray_directions", "ray_grid", "segments_cross"]
