@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 import trimesh
-from scipy.spatial import cKDTree
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 
 from graspkit.cli import main as cli_main
 from graspkit.contacts import (
