@@ -155,20 +155,38 @@ def camera_mesh(p: dict[str, Any]) -> trimesh.Trimesh:
 # --- collision pieces (CoACD, cached) -------------------------------------------------------------
 
 
+def fingerprint(mesh: trimesh.Trimesh) -> list[float]:
+    """Shape summary that does not depend on how the boolean engine triangulates the union."""
+    return [round(float(x), 9) for x in (mesh.volume, mesh.area, *mesh.bounds.ravel(), *mesh.center_mass)]
+
+
 def mesh_hash(mesh: trimesh.Trimesh) -> str:
+    """Cache key of a CoACD input: its shape fingerprint and the CoACD settings."""
     h = hashlib.sha256()
-    h.update(np.ascontiguousarray(mesh.vertices, dtype="<f8").round(9).tobytes())
-    h.update(np.ascontiguousarray(mesh.faces, dtype="<i8").tobytes())
-    h.update(json.dumps(COACD_ARGS, sort_keys=True).encode())
+    h.update(json.dumps([fingerprint(mesh), COACD_ARGS], sort_keys=True).encode())
     return h.hexdigest()
 
 
-def collision_pieces(name: str, mesh: trimesh.Trimesh, cache: dict[str, Any], force: bool) -> list[str]:
+def emit(path: Path, data: str | bytes, stale: list[str] | None) -> None:
+    """Write ``data`` to ``path``, or (check mode, ``stale`` given) note the path if it differs."""
+    raw = data.encode() if isinstance(data, str) else data
+    if stale is None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(raw)
+    elif not path.is_file() or path.read_bytes() != raw:
+        stale.append(str(path.relative_to(ROOT)))
+
+
+def collision_pieces(name: str, mesh: trimesh.Trimesh, cache: dict[str, Any], force: bool,
+                     stale: list[str] | None = None) -> list[str]:
     """File names of the convex pieces of ``mesh``; runs CoACD only when the input changed."""
     key = mesh_hash(mesh)
     entry = cache.get(name)
     if not force and entry and entry["hash"] == key and all((COLLISION / f).is_file() for f in entry["files"]):
         return list(entry["files"])
+    if stale is not None:  # check mode never runs CoACD
+        stale.append(f"collision pieces of {name} (CoACD input changed)")
+        return list(entry["files"]) if entry else []
     import coacd
 
     coacd.set_log_level("error")
@@ -218,10 +236,11 @@ def inertial(link: ET.Element, mesh: trimesh.Trimesh, mass: float) -> None:
 class UrdfWriter:
     """Accumulates links and joints of one robot, with its mesh bookkeeping."""
 
-    def __init__(self, name: str, cache: dict[str, Any], force: bool) -> None:
+    def __init__(self, name: str, cache: dict[str, Any], force: bool, stale: list[str] | None) -> None:
         self.root = ET.Element("robot", name=name)
         self.cache = cache
         self.force = force
+        self.stale = stale
         self.written: set[str] = set()
 
     def mesh_link(self, link: str, mesh_name: str, mesh: trimesh.Trimesh | None, mass: float | None) -> ET.Element:
@@ -233,12 +252,18 @@ class UrdfWriter:
         if mesh_name not in self.written:
             if not mesh.is_watertight:
                 raise RuntimeError(f"{mesh_name} is not watertight")
-            mesh.export(VISUAL / f"{mesh_name}.stl")
+            path = VISUAL / f"{mesh_name}.stl"
+            if self.stale is None:
+                emit(path, mesh.export(file_type="stl"), None)
+            elif not path.is_file() or not np.allclose(fingerprint(trimesh.load_mesh(path)), fingerprint(mesh),
+                                                       rtol=1e-6, atol=1e-7):
+                # compared by shape, not bytes: STL stores float32, engines triangulate differently
+                self.stale.append(str(path.relative_to(ROOT)))
             self.written.add(mesh_name)
         vis = ET.SubElement(el, "visual")
         origin(vis)
         ET.SubElement(ET.SubElement(vis, "geometry"), "mesh", filename=f"{MESH_REL}/visual/{mesh_name}.stl")
-        for piece in collision_pieces(mesh_name, mesh, self.cache, self.force):
+        for piece in collision_pieces(mesh_name, mesh, self.cache, self.force, self.stale):
             col = ET.SubElement(el, "collision", name=piece[:-4])
             origin(col)
             ET.SubElement(ET.SubElement(col, "geometry"), "mesh", filename=f"{MESH_REL}/collision/{piece}")
@@ -258,12 +283,15 @@ class UrdfWriter:
     def write(self, path: Path, comment: str) -> None:
         ET.indent(self.root)
         text = ET.tostring(self.root, encoding="unicode")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(f'<?xml version="1.0"?>\n<!-- {comment} -->\n{text}\n')
+        emit(path, f'<?xml version="1.0"?>\n<!-- {comment} -->\n{text}\n', self.stale)
 
 
-def build_variant(p: dict[str, Any], key: str, cache: dict[str, Any], force: bool) -> dict[str, float]:
-    """Write one robot's URDF and sidecar; returns its mass budget for the log."""
+def build_variant(p: dict[str, Any], key: str, cache: dict[str, Any], force: bool = False,
+                  stale: list[str] | None = None) -> dict[str, float]:
+    """Write one robot's URDF and sidecar (or, with ``stale``, list the files that differ).
+
+    Returns the robot's mass budget [kg] for the log.
+    """
     v = p["variants"][key]
     g = json.loads((GRIPPERS / f"{v['gripper']}.json").read_text())
     name = f"aerial_dual_arm_{key}"
@@ -274,7 +302,7 @@ def build_variant(p: dict[str, Any], key: str, cache: dict[str, Any], force: boo
     if abs(arm_links - v["arm_mass"]) > 1e-9:
         raise ValueError(f"{key}: link masses sum to {arm_links} kg, arm_mass is {v['arm_mass']} kg")
     body_mass = p["total_mass"] - 2 * v["arm_mass"] - p["camera"]["mass"]
-    w = UrdfWriter(name, cache, force)
+    w = UrdfWriter(name, cache, force, stale)
     w.mesh_link("body", "body", airframe_mesh(p), body_mass)
 
     sv = p["safe_volume"]
@@ -337,14 +365,31 @@ def build_variant(p: dict[str, Any], key: str, cache: dict[str, Any], force: boo
             home[joint] = g["max_aperture"] / 2  # open at home
     sidecar = {"robot": name, "arms": arms, "home": home, "safe_volume_links": ["safe_volume"],
                "camera_frame": "camera_color_optical_frame"}
-    out.with_name(f"{name}.arms.json").write_text(json.dumps(sidecar, indent=2) + "\n")
+    emit(out.with_name(f"{name}.arms.json"), json.dumps(sidecar, indent=2) + "\n", stale)
     return {"arm": arm_links, "body": body_mass, "camera": cam["mass"], "total": 2 * arm_links + body_mass + cam["mass"]}
 
 
-def main() -> None:
+def check() -> list[str]:
+    """Files that differ from what the generator would write now (no CoACD run, nothing written)."""
+    p = json.loads(PARAMS.read_text())
+    cache = json.loads(CACHE.read_text()) if CACHE.is_file() else {}
+    stale: list[str] = []
+    for key in p["variants"]:
+        build_variant(p, key, cache, stale=stale)
+    return stale
+
+
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--force-coacd", action="store_true", help="decompose every mesh again")
-    args = parser.parse_args()
+    parser.add_argument("--check", action="store_true",
+                        help="write nothing; exit 1 if a committed file differs from the generator's output")
+    args = parser.parse_args(argv)
+    if args.check:
+        stale = check()
+        for f in stale:
+            print(f"stale: {f}")
+        return 1 if stale else 0
     p = json.loads(PARAMS.read_text())
     VISUAL.mkdir(parents=True, exist_ok=True)
     COLLISION.mkdir(parents=True, exist_ok=True)
@@ -353,7 +398,8 @@ def main() -> None:
         budget = build_variant(p, key, cache, args.force_coacd)
         print(f"aerial_dual_arm_{key}: " + ", ".join(f"{k} {val:.4f} kg" for k, val in budget.items()))
     CACHE.write_text(json.dumps(cache, indent=2, sort_keys=True) + "\n")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

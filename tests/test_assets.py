@@ -128,3 +128,30 @@ def test_collision_pieces_cover_their_visual_mesh() -> None:
         # signed distance > 0 inside; take the best piece per vertex
         depth = np.max([trimesh.proximity.signed_distance(p, vertices) for p in pieces], axis=0)
         assert depth.min() > -5e-3, f"{visual.name}: a vertex lies {-depth.min():.4f} m outside its pieces"
+
+
+def _generator():  # the committed build script, imported from its path
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("build_robot_models", ROOT / "scripts" / "build_robot_models.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_committed_robot_files_equal_the_generator_output() -> None:
+    """URDFs, sidecars and visual meshes are exactly what the script writes (no hand edits)."""
+    assert _generator().check() == []
+
+
+def test_the_generator_check_flags_a_changed_parameter(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    gen = _generator()
+    params = json.loads(gen.PARAMS.read_text())
+    params["camera"]["pitch_down_deg"] = 45.0
+    changed = tmp_path / "aerial_dual_arm.json"
+    changed.write_text(json.dumps(params))
+    monkeypatch.setattr(gen, "PARAMS", changed)
+    stale = gen.check()
+    assert "urdf/aerial_dual_arm_4dof/aerial_dual_arm_4dof.urdf" in stale
+    assert "urdf/aerial_dual_arm_6dof/aerial_dual_arm_6dof.urdf" in stale
+    assert not any(s.endswith(".stl") for s in stale)  # the camera's pitch moves no mesh
