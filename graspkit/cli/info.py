@@ -74,9 +74,14 @@ def summary(db: Any, path: Path, bins: int = 10) -> dict[str, Any]:
     }
 
 
+def _num(x: Any) -> str:
+    return "-" if x is None else f"{x:.4g}"
+
+
 def _text(s: dict[str, Any]) -> str:
     share = 100.0 * s["n_force_closure"] / s["n_candidates"] if s["n_candidates"] else 0.0
     best = "-" if s["best_ferrari_canny"] is None else f"{s['best_ferrari_canny']:.6g}"
+    com = "-" if s["center_of_mass"] is None else "[" + ", ".join(f"{x:.4f}" for x in s["center_of_mass"]) + "] m"
     lines = [
         f"{s['file']}  ({s['size_bytes']} bytes; format {s['format_version']}, "
         f"graspkit {s['graspkit_version']}, created {s['created']})",
@@ -84,8 +89,8 @@ def _text(s: dict[str, Any]) -> str:
         f"  rays          resolution {s['resolution']} m, {s['n_directions']} directions",
         f"  gripper       {s['gripper']}",
         f"  quality       {s['quality_model']}: mu {s['mu']}, {s['edges']} cone edges, "
-        f"soft_mu {s['soft_mu']} m, rho {s['rho']} m",
-        f"  object        mass {s['mass']} kg, centre of mass {s['center_of_mass']}",
+        f"soft_mu {_num(s['soft_mu'])} m, torque scale rho {_num(s['rho'])} m",
+        f"  object        mass {_num(s['mass'])} kg, centre of mass {com}",
         f"  counts        {s['n_pairs']} pairs, {s['n_candidates']} candidates, "
         f"{s['n_force_closure']} in force closure ({share:.1f} %)",
         f"  best epsilon  {best}",
