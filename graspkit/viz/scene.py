@@ -87,7 +87,12 @@ class Scene:
     """
 
     def __init__(self, window: RecordingWindow | None = None) -> None:
-        import meshcat
+        import warnings
+
+        with warnings.catch_warnings():
+            # meshcat 0.3 imports pyzmq's deprecated ioloop shim; nothing graspkit can fix
+            warnings.simplefilter("ignore", DeprecationWarning)
+            import meshcat
 
         self.window = RecordingWindow() if window is None else window
         self.vis = meshcat.Visualizer(window=self.window)
@@ -469,18 +474,19 @@ class Scene:
     def set_camera(self, position: ArrayLike, target: ArrayLike = (0.0, 0.0, 0.0)) -> None:
         """Look from ``position`` at ``target`` (world frame, z up) [m].
 
-        meshcat orbits its camera about the origin of ``/Cameras/default`` inside a node rotated
-        from three.js's y-up to z-up, so the rig is moved to the target and the camera is placed
-        at the offset expressed in the rotated axes ``(dx, dz, -dy)``.
+        meshcat's orbit controls always aim at the world origin, and its camera sits in a node
+        rotated from three.js's y-up to z-up. So the scene (``/meshcat``) is shifted by
+        ``-target`` and the camera is placed at the offset expressed in the rotated axes
+        ``(dx, dz, -dy)``; the browser then orbits about the target too.
         """
         p = np.asarray(position, dtype=float).reshape(3)
         t = np.asarray(target, dtype=float).reshape(3)
         d = p - t
         if np.linalg.norm(d) < 1e-9:
             raise ConfigError("position", "the camera must not sit on its target")
-        rig = np.eye(4)
-        rig[:3, 3] = t
-        self.vis["/Cameras/default"].set_transform(rig)
+        shift = np.eye(4)
+        shift[:3, 3] = -t
+        self.vis.set_transform(shift)
         self.vis["/Cameras/default/rotated/<object>"].set_property("position", [d[0], d[2], -d[1]])
 
     def set_background(self, rgb: Sequence[float] | None = (1.0, 1.0, 1.0), *, grid: bool = False,
