@@ -1,0 +1,613 @@
+"""Collision scene: the robot's collision pieces, the airframe safe volume and the object.
+
+This is the only module that calls coal (directly, or through Pinocchio's geometry functions).
+A :class:`CollisionScene` copies the robot's collision model, replaces mesh pieces by their convex
+hulls (convex–convex queries are 3–10× faster than mesh ones and give *signed* distances), adds
+the object as convex pieces (its CoACD decomposition, see :func:`object_decomposition`, or its
+convex hull) and sorts every active pair into a group:
+
+- ``arms``: arm–arm pairs (the two arms, and non-adjacent links of one arm);
+- ``airframe``: an arm link against the airframe, the safe volume or a fixed base;
+- ``object``: an arm link against an object piece (the finger pieces are left out while
+  ``allow_finger_contact`` is set: they are meant to touch it when grasping).
+
+Pairs of adjacent links, SRDF exclusions and pairs already touching at the home configuration
+are filtered (the robot module does it, and the scene repeats the home test after convexifying).
+A bounding-sphere test over all pairs, one numpy expression, is the broad phase: only pairs whose
+spheres come closer than the query distance reach coal.
+
+Frames: everything is in the robot's ``body`` frame; the object is placed by ``T_body_object``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from graspkit.errors import CollisionModelError, ConfigError
+from graspkit.typed import BoolArray, FloatArray, IntArray
+
+GROUPS = ("arms", "airframe", "object")
+#: version of the cached decomposition files (bump when their layout changes)
+DECOMPOSITION_FORMAT = 1
+
+
+# --- results ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CollisionReport:
+    """Which groups collide at one configuration (the planner needs the reason).
+
+    Attributes:
+        collision: any active pair collides.
+        arm_arm: an arm–arm pair collides (the two arms, or one arm with itself).
+        arm_airframe: an arm hits the airframe, the safe volume or the fixed base.
+        arm_object: an arm hits the object (finger pieces excluded while grasping).
+        arms: per arm name, whether that arm is in any colliding pair.
+        pairs: the colliding pairs as ``(link_a, link_b, group)``.
+    """
+
+    collision: bool
+    arm_arm: bool
+    arm_airframe: bool
+    arm_object: bool
+    arms: dict[str, bool]
+    pairs: tuple[tuple[str, str, str], ...]
+
+
+@dataclass(frozen=True)
+class Distances:
+    """Signed distances of active pairs, structure-of-arrays over P pairs (body frame).
+
+    Side ``a`` is always an arm link (the moving side); side ``b`` is the other arm's link, the
+    airframe or an object piece.
+
+    Attributes:
+        distance: (P,) signed distance [m] (negative: penetration depth).
+        p_a: (P, 3) witness point on a [m].
+        p_b: (P, 3) witness point on b [m].
+        normal: (P, 3) unit normal from a to b (the direction in which b is away from a).
+        link_a, link_b: link names.
+        geom_a, geom_b: (P,) geometry indices in :attr:`CollisionScene.geometry_model`.
+        joint_a, joint_b: (P,) Pinocchio joints moving each side (0: fixed to ``body``).
+        group: (P,) group of each pair (``arms``, ``airframe``, ``object``).
+        pair: (P,) pair indices in :attr:`CollisionScene.geometry_model`.
+    """
+
+    distance: FloatArray
+    p_a: FloatArray
+    p_b: FloatArray
+    normal: FloatArray
+    link_a: tuple[str, ...]
+    link_b: tuple[str, ...]
+    geom_a: IntArray
+    geom_b: IntArray
+    joint_a: IntArray
+    joint_b: IntArray
+    group: tuple[str, ...]
+    pair: IntArray
+
+    def __post_init__(self) -> None:
+        for name in ("distance", "p_a", "p_b", "normal", "geom_a", "geom_b", "joint_a", "joint_b", "pair"):
+            getattr(self, name).setflags(write=False)
+
+    def __len__(self) -> int:
+        return int(len(self.distance))
+
+    @property
+    def minimum(self) -> float:
+        """Smallest distance [m] (``inf`` without pairs)."""
+        return float(self.distance.min()) if len(self.distance) else float("inf")
+
+
+# --- object decomposition ------------------------------------------------------------------------
+
+
+def _mesh_arrays(mesh: Any) -> tuple[FloatArray, IntArray, str]:
+    """Vertices, faces and a geometry hash of an ObjectMesh, a trimesh or a ``(V, F)`` pair."""
+    if isinstance(mesh, tuple):
+        V, F = (np.asarray(mesh[0], dtype=float), np.asarray(mesh[1], dtype=np.int64))
+        sha = None
+    else:
+        V = np.asarray(mesh.vertices, dtype=float)
+        F = np.asarray(mesh.faces, dtype=np.int64)
+        sha = getattr(mesh, "sha256", None)
+    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3 or not len(F):
+        raise ConfigError("mesh", f"expected (V, 3) vertices and (F, 3) faces, got {V.shape} and {F.shape}")
+    if sha is None:
+        h = hashlib.sha256()
+        h.update(np.round(V, 6).astype("<f8").tobytes())
+        h.update(F.astype("<i8").tobytes())
+        sha = h.hexdigest()
+    return V, F, str(sha)
+
+
+def decomposition_key(sha256: str, params: dict[str, Any]) -> str:
+    """Cache key of a decomposition: the mesh hash and the CoACD parameters."""
+    blob = json.dumps({"sha256": sha256, "params": params, "format": DECOMPOSITION_FORMAT}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def object_decomposition(
+    mesh: Any,
+    *,
+    threshold: float = 0.05,
+    max_convex_hull: int = -1,
+    seed: int = 0,
+    cache_dir: str | Path | None = None,
+    compute: bool = True,
+) -> list[FloatArray]:
+    """Convex pieces of an object mesh by CoACD, cached by mesh sha256 and CoACD parameters.
+
+    Args:
+        mesh: an :class:`~graspkit.mesh.ObjectMesh`, a trimesh or ``(vertices, faces)``.
+        threshold: CoACD concavity threshold (smaller: more, tighter pieces).
+        max_convex_hull: cap on the number of pieces (-1: none).
+        seed: CoACD random seed (the result is deterministic for a seed).
+        cache_dir: folder of cached decompositions (``meshes/objects/<name>/collision/``);
+            read first, written after a fresh decomposition.
+        compute: run CoACD on a cache miss (else raise :class:`CollisionModelError`).
+
+    Returns:
+        list of (V_k, 3) vertex arrays, one per convex piece, in the object frame [m].
+    """
+    if not (0 < threshold <= 1):
+        raise ConfigError("threshold", f"must be in (0, 1], got {threshold}")
+    V, F, sha = _mesh_arrays(mesh)
+    params = {"threshold": float(threshold), "max_convex_hull": int(max_convex_hull), "seed": int(seed)}
+    key = decomposition_key(sha, params)
+    path = Path(cache_dir) / f"coacd_{key}.npz" if cache_dir is not None else None
+    if path is not None and path.is_file():
+        return load_decomposition(path, sha)
+    if not compute:
+        raise CollisionModelError(f"no cached decomposition {path} for mesh {sha[:12]} with {params}")
+    import coacd
+
+    coacd.set_log_level("error")
+    parts = coacd.run_coacd(coacd.Mesh(V, F), threshold=threshold, max_convex_hull=max_convex_hull, seed=seed)
+    pieces = [np.asarray(p[0], dtype=float) for p in parts]
+    if path is not None:
+        save_decomposition(path, pieces, sha, params)
+    return pieces
+
+
+def save_decomposition(path: str | Path, pieces: Sequence[FloatArray], sha256: str, params: dict[str, Any]) -> None:
+    """Write pieces to ``path`` (npz: concatenated vertices, offsets, metadata); atomic rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    offsets = np.cumsum([0, *[len(p) for p in pieces]]).astype("<i8")
+    meta = json.dumps({"format": DECOMPOSITION_FORMAT, "sha256": sha256, "params": params,
+                       "pieces": len(pieces), "units": "m", "frame": "object"})
+    tmp = path.with_suffix(".tmp.npz")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, vertices=np.concatenate(pieces).astype("<f8"), offsets=offsets,
+                            meta=np.frombuffer(meta.encode(), dtype=np.uint8))
+        fh.flush()
+        import os
+
+        os.fsync(fh.fileno())
+    tmp.replace(path)
+
+
+def load_decomposition(path: str | Path, sha256: str | None = None) -> list[FloatArray]:
+    """Read pieces written by :func:`save_decomposition`; checks the mesh hash when given."""
+    path = Path(path)
+    try:
+        with np.load(path) as data:
+            meta = json.loads(bytes(data["meta"]).decode())
+            V = np.asarray(data["vertices"], dtype=float)
+            offsets = np.asarray(data["offsets"], dtype=np.int64)
+    except (OSError, KeyError, ValueError) as exc:
+        raise CollisionModelError(f"{path}: unreadable decomposition ({exc})") from None
+    if meta.get("format") != DECOMPOSITION_FORMAT:
+        raise CollisionModelError(f"{path}: format {meta.get('format')}, expected {DECOMPOSITION_FORMAT}")
+    if sha256 is not None and meta.get("sha256") != sha256:
+        raise CollisionModelError(f"{path}: built for mesh {meta.get('sha256')}, not {sha256}")
+    if offsets[-1] != len(V) or len(offsets) != meta.get("pieces", -1) + 1:
+        raise CollisionModelError(f"{path}: {len(offsets) - 1} offsets for {len(V)} vertices disagree with the header")
+    return [V[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+
+
+def bundled_decomposition(mesh: Any) -> list[FloatArray] | None:
+    """The committed decomposition of a bundled object (default CoACD parameters), if present."""
+    name = getattr(mesh, "name", None)
+    if name is None:
+        return None
+    from graspkit.assets import asset_root
+
+    folder = asset_root() / "meshes" / "objects" / str(name) / "collision"
+    if not folder.is_dir():
+        return None
+    try:
+        return object_decomposition(mesh, cache_dir=folder, compute=False)
+    except CollisionModelError:
+        return None
+
+
+def _convex(points: FloatArray) -> coal.Convex:
+    pts = np.ascontiguousarray(points, dtype=float)
+    if len(pts) < 4:
+        raise CollisionModelError(f"a convex piece needs >= 4 points, got {len(pts)}")
+    return coal.Convex.convexHull([p for p in pts], False, "Qt")
+
+
+# --- scene -------------------------------------------------------------------------------------
+
+
+class CollisionScene:
+    """Robot + safe volume + object collision model with grouped pairs.
+
+    Args:
+        robot: a :class:`~graspkit.robot.Robot`.
+        object_mesh: the object (:class:`~graspkit.mesh.ObjectMesh`), optional; its committed
+            CoACD decomposition is used when one exists, else its convex hull.
+        object_pieces: explicit convex pieces ``[(V_k, 3), ...]`` (object frame) instead.
+        d_safe: clearance the QP dampers keep [m].
+        allow_finger_contact: leave the finger pieces out of the arm–object pairs (grasping).
+        convexify: replace mesh pieces of the robot by their convex hulls.
+    """
+
+    def __init__(
+        self,
+        robot: Any,
+        object_mesh: Any = None,
+        *,
+        object_pieces: Sequence[FloatArray] | None = None,
+        d_safe: float = 0.01,
+        allow_finger_contact: bool = False,
+        convexify: bool = True,
+    ) -> None:
+        if not (np.isfinite(d_safe) and d_safe >= 0):
+            raise ConfigError("d_safe", f"must be >= 0 [m], got {d_safe}")
+        self.robot = robot
+        self.d_safe = float(d_safe)
+        self._allow_fingers = bool(allow_finger_contact)
+        self.model = robot.model
+        self.data = robot.model.createData()  # own data: never clobbers the robot's
+        self._base = robot.collision_model.copy()
+        if convexify:
+            self._convexify(self._base)
+        self._classify_robot()
+        self._robot_pairs = self._robot_pair_list()
+        self.excluded_at_home = 0
+        self._n_object = 0
+        self._build([])
+        self.excluded_at_home = self._drop_home_contacts()
+        if object_pieces is not None or object_mesh is not None:
+            self.set_object(object_mesh if object_pieces is None else object_pieces)
+
+    # --- construction ------------------------------------------------------------------------
+
+    @staticmethod
+    def _convexify(gm: pin.GeometryModel) -> None:
+        for g in gm.geometryObjects:
+            geom = g.geometry
+            if isinstance(geom, coal.BVHModelBase):
+                try:
+                    geom.buildConvexHull(True, "Qt")
+                    g.geometry = geom.convex
+                except (RuntimeError, ValueError) as exc:
+                    raise CollisionModelError(f"convex hull of collision piece {g.name!r} failed: {exc}") from None
+
+    def _classify_robot(self) -> None:
+        robot, model = self.robot, self.model
+        owner: dict[int, str] = {}
+        finger_joints: set[int] = set()
+        for name, spec in robot.arms.items():
+            for j in spec.joints:
+                owner[robot.joint_id(j)] = name
+            for j in spec.finger_joints:
+                owner[robot.joint_id(j)] = name
+                finger_joints.add(robot.joint_id(j))
+        # descendants of arm joints belong to the arm too
+        for j in range(1, model.njoints):
+            p = j
+            while p > 0 and p not in owner:
+                p = model.parents[p]
+            if p > 0:
+                owner.setdefault(j, owner[p])
+                if p in finger_joints:
+                    finger_joints.add(j)
+        self._joint_owner = owner
+        gm = self._base
+        self._geom_arm: list[str | None] = []
+        self._geom_finger: list[bool] = []
+        self._geom_link: list[str] = []
+        for g in gm.geometryObjects:
+            self._geom_arm.append(owner.get(g.parentJoint))
+            self._geom_finger.append(g.parentJoint in finger_joints or "finger" in g.name)
+            self._geom_link.append(str(model.frames[g.parentFrame].name))
+        self.n_robot_geometries = len(gm.geometryObjects)
+
+    def _robot_pair_list(self) -> list[tuple[int, int, str]]:
+        out = []
+        for pair in self._base.collisionPairs:
+            a, b = pair.first, pair.second
+            arm_a, arm_b = self._geom_arm[a], self._geom_arm[b]
+            if arm_a is None and arm_b is None:
+                continue
+            if arm_a is None:  # side a is always the arm
+                a, b = b, a
+            group = "arms" if arm_a is not None and arm_b is not None else "airframe"
+            out.append((a, b, group))
+        return out
+
+    def _drop_home_contacts(self) -> int:
+        # the convex hull of a link is fatter than its mesh: a pair touching at home was never
+        # meant to be checked (the robot module applies the same rule to the meshes)
+        hits = self._colliding_pairs(self.robot.home, None, np.arange(len(self._pairs)), stop=False)
+        if not hits:
+            return 0
+        hit = set(hits)
+        self._robot_pairs = [p for k, p in enumerate(self._robot_pairs) if k not in hit]
+        self._build(self._object_pieces if self._n_object else [])
+        return len(hit)
+
+    def set_object(self, mesh_or_pieces: Any) -> None:
+        """Set the object: an ObjectMesh (committed CoACD pieces, else its convex hull) or pieces.
+
+        ``None`` removes the object.
+        """
+        if mesh_or_pieces is None:
+            pieces: list[FloatArray] = []
+        elif isinstance(mesh_or_pieces, (list, tuple)) and (
+            not mesh_or_pieces or np.asarray(mesh_or_pieces[0]).ndim == 2
+        ):
+            pieces = [np.asarray(p, dtype=float) for p in mesh_or_pieces]
+        else:
+            found = bundled_decomposition(mesh_or_pieces)
+            pieces = found if found is not None else [np.asarray(mesh_or_pieces.vertices, dtype=float)]
+        self._build(pieces)
+
+    @property
+    def allow_finger_contact(self) -> bool:
+        """Whether the finger pieces are excluded from the arm–object pairs."""
+        return self._allow_fingers
+
+    @allow_finger_contact.setter
+    def allow_finger_contact(self, value: bool) -> None:
+        if bool(value) != self._allow_fingers:
+            self._allow_fingers = bool(value)
+            self._build(self._object_pieces)
+
+    def _build(self, pieces: Sequence[FloatArray]) -> None:
+        gm = self._base.copy()
+        gm.removeAllCollisionPairs()
+        self._object_pieces = list(pieces)
+        self._object_ids: list[int] = []
+        for k, V in enumerate(pieces):
+            shape = _convex(V)
+            obj = pin.GeometryObject(f"object_{k}", 0, 0, pin.SE3.Identity(), shape)
+            self._object_ids.append(int(gm.addGeometryObject(obj)))
+        self._n_object = len(pieces)
+        pairs = list(self._robot_pairs)
+        for a in range(self.n_robot_geometries):
+            if self._geom_arm[a] is None or (self._allow_fingers and self._geom_finger[a]):
+                continue
+            pairs.extend((a, b, "object") for b in self._object_ids)
+        self._pairs = pairs
+        for a, b, _ in pairs:
+            gm.addCollisionPair(pin.CollisionPair(min(a, b), max(a, b)))
+        self.geometry_model = gm
+        self.geometry_data = pin.GeometryData(gm)
+        # pinocchio stores each pair as (min, max); remember which side is the arm
+        self._swap = np.array([a > b for a, b, _ in pairs], dtype=bool)
+        self._pair_a = np.array([a for a, _, _ in pairs], dtype=np.int64)
+        self._pair_b = np.array([b for _, b, _ in pairs], dtype=np.int64)
+        self._pair_group = np.array([GROUPS.index(g) for _, _, g in pairs], dtype=np.int64)
+        self._pair_arm_a = [self._geom_arm[a] for a, _, _ in pairs]
+        self._pair_arm_b = [self._geom_arm[b] if b < self.n_robot_geometries else None for _, b, _ in pairs]
+        self._spheres()
+
+    def _spheres(self) -> None:
+        """Bounding sphere of each geometry in its joint frame (broad phase)."""
+        gm = self.geometry_model
+        n = len(gm.geometryObjects)
+        centre = np.zeros((n, 3))
+        radius = np.zeros(n)
+        joint = np.zeros(n, dtype=np.int64)
+        for i, g in enumerate(gm.geometryObjects):
+            geom = g.geometry
+            geom.computeLocalAABB()
+            lo, hi = np.asarray(geom.aabb_local.min_), np.asarray(geom.aabb_local.max_)
+            M = g.placement
+            centre[i] = M.rotation @ ((lo + hi) / 2) + M.translation
+            radius[i] = np.linalg.norm(hi - lo) / 2
+            joint[i] = g.parentJoint
+        self._centre, self._radius, self._geom_joint = centre, radius, joint
+        self._joints_used = np.unique(joint)
+
+    # --- queries -----------------------------------------------------------------------------
+
+    @property
+    def n_pairs(self) -> int:
+        """Number of active pairs (all groups)."""
+        return len(self._pairs)
+
+    def pair_groups(self) -> dict[str, int]:
+        """Number of active pairs per group."""
+        return {g: int(np.sum(self._pair_group == i)) for i, g in enumerate(GROUPS)}
+
+    def _place(self, q: Any, T_body_object: Any) -> FloatArray:
+        """FK and geometry placements; returns world sphere centres (G, 3)."""
+        q = self.robot.check_q(q)
+        model, data, gm, gd = self.model, self.data, self.geometry_model, self.geometry_data
+        pin.forwardKinematics(model, data, q)
+        pin.updateGeometryPlacements(model, data, gm, gd)
+        T = np.eye(4) if T_body_object is None else np.asarray(T_body_object, dtype=float)
+        if self._object_ids:
+            if T.shape != (4, 4):
+                raise ConfigError("T_body_object", f"expected (4, 4), got {T.shape}")
+            M = pin.SE3(T[:3, :3], T[:3, 3])
+            for i in self._object_ids:
+                gd.oMg[i] = M
+        R = np.empty((model.njoints, 3, 3))
+        p = np.empty((model.njoints, 3))
+        for j in self._joints_used:
+            Mj = data.oMi[int(j)]
+            R[j], p[j] = Mj.rotation, Mj.translation
+        centres = np.einsum("gij,gj->gi", R[self._geom_joint], self._centre) + p[self._geom_joint]
+        if self._object_ids:
+            ids = np.asarray(self._object_ids)
+            centres[ids] = self._centre[ids] @ T[:3, :3].T + T[:3, 3]
+        return centres
+
+    def _select(self, groups: Sequence[str], arms: Sequence[str] | None) -> np.ndarray:
+        for g in groups:
+            if g not in GROUPS:
+                raise ConfigError("groups", f"unknown group {g!r}; valid groups: {', '.join(GROUPS)}")
+        mask = np.isin(self._pair_group, [GROUPS.index(g) for g in groups])
+        if arms is not None:
+            for a in arms:
+                self.robot.arm(a)
+            mask &= np.array([pa in arms or pb in arms for pa, pb in zip(self._pair_arm_a, self._pair_arm_b)],
+                             dtype=bool)
+        return np.flatnonzero(mask)
+
+    def _near(self, centres: FloatArray, pairs: np.ndarray, margin: float) -> np.ndarray:
+        a, b = self._pair_a[pairs], self._pair_b[pairs]
+        gap = np.linalg.norm(centres[a] - centres[b], axis=1) - self._radius[a] - self._radius[b]
+        return pairs[gap <= margin]
+
+    def _colliding_pairs(self, q: Any, T_body_object: Any, pairs: np.ndarray, stop: bool) -> list[int]:
+        centres = self._place(q, T_body_object)
+        out = []
+        gm, gd = self.geometry_model, self.geometry_data
+        for k in self._near(centres, pairs, 0.0):
+            if pin.computeCollision(gm, gd, int(k)):
+                out.append(int(k))
+                if stop:
+                    break
+        return out
+
+    def in_collision(
+        self, q: Any, T_body_object: Any = None, *, groups: Sequence[str] = GROUPS,
+        arms: Sequence[str] | None = None,
+    ) -> bool:
+        """Whether any active pair of ``groups`` (and of ``arms``, if given) collides at ``q``."""
+        pairs = self._select(groups, arms)
+        return bool(self._colliding_pairs(q, T_body_object, pairs, stop=True))
+
+    def in_collision_batch(
+        self, Q: Any, T_body_object: Any = None, *, groups: Sequence[str] = GROUPS,
+        arms: Sequence[str] | None = None,
+    ) -> BoolArray:
+        """:meth:`in_collision` for ``Q (N, nq)``; ``T_body_object`` (4, 4) or (N, 4, 4)."""
+        Q = np.asarray(Q, dtype=float).reshape(-1, self.robot.nq)
+        T = None if T_body_object is None else np.asarray(T_body_object, dtype=float)
+        pairs = self._select(groups, arms)
+        out = np.zeros(len(Q), dtype=bool)
+        for i, q in enumerate(Q):
+            Ti = T if T is None or T.ndim == 2 else T[i]
+            out[i] = bool(self._colliding_pairs(q, Ti, pairs, stop=True))
+        return out
+
+    def check(self, q: Any, T_body_object: Any = None) -> CollisionReport:
+        """Every colliding pair at ``q``, sorted by group and arm."""
+        hits = self._colliding_pairs(q, T_body_object, np.arange(len(self._pairs)), stop=False)
+        groups = {GROUPS[int(self._pair_group[k])] for k in hits}
+        arms = {name: False for name in self.robot.arm_names}
+        pairs = []
+        for k in hits:
+            for side in (self._pair_arm_a[k], self._pair_arm_b[k]):
+                if side is not None:
+                    arms[side] = True
+            pairs.append((self.link_name(int(self._pair_a[k])), self.link_name(int(self._pair_b[k])),
+                          GROUPS[int(self._pair_group[k])]))
+        return CollisionReport(
+            collision=bool(hits), arm_arm="arms" in groups, arm_airframe="airframe" in groups,
+            arm_object="object" in groups, arms=arms, pairs=tuple(pairs),
+        )
+
+    def link_name(self, geom: int) -> str:
+        """Link carrying geometry ``geom`` (``object`` for object pieces)."""
+        return self._geom_link[geom] if geom < self.n_robot_geometries else "object"
+
+    def distances(
+        self,
+        q: Any,
+        T_body_object: Any = None,
+        *,
+        pairs: Sequence[str] | Sequence[int] = GROUPS,
+        arms: Sequence[str] | None = None,
+        max_distance: float | None = None,
+    ) -> Distances:
+        """Signed distances, witness points and normals of active pairs at ``q``.
+
+        Args:
+            q: (nq,) configuration.
+            T_body_object: object pose.
+            pairs: group names, or explicit pair indices.
+            arms: keep only pairs involving these arms.
+            max_distance: drop pairs farther than this [m]; the sphere broad phase then skips
+                pairs that cannot come closer (the QP asks for ``d_influence``).
+
+        Returns:
+            :class:`Distances` (side a on the arm).
+        """
+        if len(pairs) and isinstance(next(iter(pairs)), str):
+            sel = self._select(pairs, arms)  # type: ignore[arg-type]
+        else:
+            sel = np.asarray(pairs, dtype=np.int64)
+            if arms is not None:
+                sel = np.intersect1d(sel, self._select(GROUPS, arms))
+        centres = self._place(q, T_body_object)
+        if max_distance is not None:
+            sel = self._near(centres, sel, float(max_distance))
+        gm, gd = self.geometry_model, self.geometry_data
+        n = len(sel)
+        d = np.empty(n)
+        pa = np.empty((n, 3))
+        pb = np.empty((n, 3))
+        nrm = np.empty((n, 3))
+        for i, k in enumerate(sel):
+            res = pin.computeDistance(gm, gd, int(k))
+            p1, p2 = np.asarray(res.getNearestPoint1()), np.asarray(res.getNearestPoint2())
+            n12 = np.asarray(res.normal)
+            d[i] = res.min_distance
+            if self._swap[k]:
+                p1, p2, n12 = p2, p1, -n12
+            pa[i], pb[i] = p1, p2
+            gap = p2 - p1
+            length = np.linalg.norm(gap)
+            # the witness points give the normal exactly when apart; coal's normal when touching
+            nrm[i] = gap / length if length > 1e-9 and d[i] > 0 else n12 / max(np.linalg.norm(n12), 1e-12)
+        if max_distance is not None:
+            keep = d <= max_distance
+            sel, d, pa, pb, nrm = sel[keep], d[keep], pa[keep], pb[keep], nrm[keep]
+        ga, gb = self._pair_a[sel], self._pair_b[sel]
+        return Distances(
+            distance=d, p_a=pa, p_b=pb, normal=nrm,
+            link_a=tuple(self.link_name(int(g)) for g in ga),
+            link_b=tuple(self.link_name(int(g)) for g in gb),
+            geom_a=ga.copy(), geom_b=gb.copy(),
+            joint_a=self._geom_joint[ga].copy(), joint_b=self._geom_joint[gb].copy(),
+            group=tuple(GROUPS[int(self._pair_group[k])] for k in sel),
+            pair=np.asarray(sel, dtype=np.int64).copy(),
+        )
+
+    def __repr__(self) -> str:
+        counts = ", ".join(f"{g}: {n}" for g, n in self.pair_groups().items())
+        return f"CollisionScene({self.robot.name!r}, object pieces={self._n_object}, pairs=[{counts}])"
+
+
+__all__ = [
+    "GROUPS",
+    "CollisionReport",
+    "CollisionScene",
+    "Distances",
+    "bundled_decomposition",
+    "decomposition_key",
+    "load_decomposition",
+    "object_decomposition",
+    "save_decomposition",
+]
