@@ -32,6 +32,7 @@ _MARGIN = 0.01
 #: ~1e-7 of it): crossings closer together than ~0.25 µm on a 25 cm object are one crossing.
 _STEP = 1e-6
 _SCENES: WeakKeyDictionary[ObjectMesh, tuple[Any, FloatArray, float]] = WeakKeyDictionary()
+_PLANES: WeakKeyDictionary[ObjectMesh, tuple[FloatArray, FloatArray]] = WeakKeyDictionary()
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -106,12 +107,16 @@ class RayHits(NamedTuple):
         ray_index: (h,) ray of each hit.
         face_index: (h,) triangle of each hit.
         distance: (h,) distance from the ray origin [m].
+        normals: (h, 3) outward unit normals of the hit faces, or ``None`` (looked up when needed).
+        cos: (h,) cosine between ray and normal (< 0 entering), or ``None`` (computed when needed).
     """
 
     locations: FloatArray
     ray_index: IntArray
     face_index: IntArray
     distance: FloatArray
+    normals: FloatArray | None = None
+    cos: FloatArray | None = None
 
 
 # --- rays -----------------------------------------------------------------------------------------
@@ -285,14 +290,17 @@ def cast_rays(mesh: ObjectMesh, origins: FloatArray, dirs: FloatArray, *,
     safe = np.abs(dn) > 1e-6
     t_plane = (offset[face] - np.einsum("ij,ij->i", o_r, n)) / np.where(safe, dn, 1.0)
     t = np.where(safe, t_plane, t)
-    return RayHits(o_r + t[:, None] * d_r, ray, face, t)
+    return RayHits(o_r + t[:, None] * d_r, ray, face, t, n, dn)
 
 
 def _planes(mesh: ObjectMesh) -> tuple[FloatArray, FloatArray]:
-    """Outward unit face normals (F, 3) and plane offsets ``n · p`` (F,) of the mesh."""
-    n = np.asarray(mesh.trimesh.face_normals)
-    p0 = np.asarray(mesh.vertices)[np.asarray(mesh.faces)[:, 0]]
-    return n, np.einsum("ij,ij->i", n, p0)
+    """Outward unit face normals (F, 3) and plane offsets ``n · p`` (F,) of the mesh (cached)."""
+    cached = _PLANES.get(mesh)
+    if cached is None:
+        n = np.asarray(mesh.trimesh.face_normals, dtype=np.float64)
+        p0 = np.asarray(mesh.vertices)[np.asarray(mesh.faces)[:, 0]]
+        cached = _PLANES[mesh] = (n, np.einsum("ij,ij->i", n, p0))
+    return cached
 
 
 def segments_cross(mesh: ObjectMesh, starts: FloatArray, dirs: FloatArray,
@@ -373,16 +381,18 @@ def _merge(mesh: ObjectMesh, hits: RayHits, dirs: FloatArray, tol: float
     A cluster whose entries and exits cancel (a ray touching an edge or vertex from outside) is
     dropped: it does not cross the surface.
     """
-    fn = np.asarray(mesh.trimesh.face_normals)
     r, t = hits.ray_index, hits.distance
-    n_f = fn[hits.face_index]
-    s = -np.sign(np.einsum("ij,ij->i", dirs[r], n_f)).astype(np.int64)  # entry: ray against normal
+    n_f = hits.normals if hits.normals is not None else _planes(mesh)[0][hits.face_index]
+    cos = hits.cos if hits.cos is not None else np.einsum("ij,ij->i", dirs[r], n_f)
+    s = -np.sign(cos).astype(np.int64)  # entry: the ray runs against the outward normal
     new = np.ones(len(r), dtype=bool)
     new[1:] = (r[1:] != r[:-1]) | (t[1:] - t[:-1] > tol)
+    if new.all():  # no duplicates (the usual case): every hit is one crossing
+        keep = s != 0
+        if keep.all():
+            return r, t, hits.locations, n_f, s
+        return r[keep], t[keep], hits.locations[keep], n_f[keep], s[keep]
     starts = np.flatnonzero(new)
-    if len(starts) == 0:
-        empty = np.zeros(0)
-        return np.zeros(0, np.int64), empty, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
     cid = np.cumsum(new) - 1
     sign = np.sign(np.add.reduceat(s, starts))
     # the normal of a crossing on an edge: mean of the faces that agree with its sign
@@ -421,38 +431,41 @@ def pair_folds(mesh: ObjectMesh, hits: RayHits, dirs: FloatArray, *, resolution:
     counts = np.bincount(ray, minlength=n_rays)
     start = np.cumsum(counts) - counts
     j = np.arange(len(ray)) - start[ray]  # position of each crossing along its ray
-    expected = np.where(j % 2 == 0, 1, -1)
-    bad = np.bincount(ray[sign != expected], minlength=n_rays) > 0
-    bad |= counts % 2 == 1
+    bad = counts % 2 == 1
+    bad[ray[sign != 1 - 2 * (j & 1)]] = True  # crossings must alternate entry (+1), exit (-1)
     rays_hit = int(np.count_nonzero(counts))
     dropped = int(np.count_nonzero(bad & (counts > 0)))
+    if dropped:
+        ok = ~bad[ray]
+        ray, t, loc, nrm = ray[ok], t[ok], loc[ok], nrm[ok]
+        counts[bad] = 0
+        start = np.cumsum(counts) - counts
+        j = np.arange(len(ray)) - start[ray]
 
-    ok = ~bad[ray]
-    ray, t, loc, nrm = ray[ok], t[ok], loc[ok], nrm[ok]
-    counts = np.bincount(ray, minlength=n_rays)
-    start = np.cumsum(counts) - counts
-    j = np.arange(len(ray)) - start[ray]
-    entries = np.flatnonzero(j % 2 == 0)
-    k = j[entries] // 2
-    n_pairs = counts[ray[entries]] // 2 - k  # entry k pairs with exits k .. n-1
+    entries = np.flatnonzero((j & 1) == 0)
+    k = j[entries] >> 1
+    n_pairs = (counts[ray[entries]] >> 1) - k  # entry k pairs with exits k .. n-1
     total = int(n_pairs.sum())
     owner = np.repeat(np.arange(len(entries)), n_pairs)
-    m = k[owner] + np.arange(total) - np.repeat(np.cumsum(n_pairs) - n_pairs, n_pairs)
-    a = entries[owner]
-    b = start[ray[a]] + 2 * m + 1
+    k = k[owner]
+    m = k + np.arange(total) - np.repeat(np.cumsum(n_pairs) - n_pairs, n_pairs)
+    ab = np.empty((total, 2), dtype=np.int64)
+    ab[:, 0] = entries[owner]
+    ab[:, 1] = ab[:, 0] + 2 * (m - k) + 1  # exit m sits 2 (m - k) + 1 places after entry k
 
-    width = t[b] - t[a]
-    keep = (width >= min_width) & (width <= max_width)
-    a, b, width = a[keep], b[keep], width[keep]
+    width = t[ab[:, 1]] - t[ab[:, 0]]
+    if min_width > 0 or max_width < np.inf:
+        keep = (width >= min_width) & (width <= max_width)
+        ab, width, k, m = ab[keep], width[keep], k[keep], m[keep]
     stats = ContactStats(rays=n_rays, rays_hit=rays_hit, odd_rays_dropped=dropped,
-                         pairs_total=total, pairs_kept=int(len(a)))
+                         pairs_total=total, pairs_kept=int(len(ab)))
     used = np.eye(3) if directions is None else np.asarray(directions, dtype=np.float64)
     return ContactPairs(
-        points=_readonly(np.stack((loc[a], loc[b]), axis=1)),
-        normals=_readonly(np.stack((nrm[a], nrm[b]), axis=1)),
+        points=_readonly(loc[ab]),
+        normals=_readonly(nrm[ab]),
         width=_readonly(width),
-        ray_index=_readonly(ray[a].astype(np.int64)),
-        folds=_readonly(np.column_stack((k[owner][keep], m[keep])).astype(np.int64)),
+        ray_index=_readonly(ray[ab[:, 0]]),
+        folds=_readonly(np.column_stack((k, m))),
         directions=_readonly(used.copy()),
         resolution=float(resolution),
         stats=stats,
