@@ -17,7 +17,7 @@ names, so a page can be inspected and tested by name:
 ``/meshcat/object/grasps/<rank>``      gripper models at candidate TCP poses
 ``/meshcat/object/approach/<rank>``    the approaching poses, transparent grippers
 ``/meshcat/object/dual/left|right``    the two grippers of one dual grasp
-``/meshcat/reach/<arm>``               reachable TCP positions, one cloud per arm
+``/meshcat/robot/reach/<arm>``         reachable TCP positions (body frame), one cloud per arm
 =====================================  ==================================================
 
 Everything attached to the object lives under ``/meshcat/object``, so moving the object (a
@@ -167,6 +167,23 @@ class Scene:
             out[f"visuals/{g.name}"] = viewer.visual_data.oMg[k].homogeneous @ scale
         return out
 
+    def robot_bounds(self, q: ArrayLike | None = None, *, name: str = "robot") -> FloatArray:
+        """Corners ``(8 G, 3)`` of every drawn geometry's bounding box at ``q``, in the body frame
+        (for framing the camera; ``q`` default: the last displayed configuration)."""
+        viewer = self._robot(name)
+        if q is not None:
+            self.robot_geometry_transforms(q, name=name)  # refreshes the placements
+        corners = []
+        unit = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
+        for k, g in enumerate(viewer.visual_model.geometryObjects):
+            shape = g.geometry
+            shape.computeLocalAABB()
+            lo, hi = np.asarray(shape.aabb_local.min_), np.asarray(shape.aabb_local.max_)
+            box = (lo + unit * (hi - lo)) * np.asarray(g.meshScale).reshape(3)
+            T = viewer.visual_data.oMg[k].homogeneous
+            corners.append(box @ T[:3, :3].T + T[:3, 3])
+        return np.vstack(corners) if corners else np.zeros((0, 3))
+
     def add_safe_volume(
         self,
         robot: Robot,
@@ -229,15 +246,20 @@ class Scene:
         self.vis["object"].set_transform(_transform(T_world_object, "T_world_object"))
 
     def add_rays(
-        self, origins: ArrayLike, directions: ArrayLike, length: float, *, color: Sequence[float] = RAY_RGB
+        self, origins: ArrayLike, directions: ArrayLike, length: float | ArrayLike, *,
+        color: Sequence[float] = RAY_RGB,
     ) -> None:
-        """Draw rays (object frame) from ``origins (n, 3)`` along ``directions (n, 3)`` for ``length`` [m]."""
+        """Draw rays (object frame) from ``origins (n, 3)`` along ``directions (n, 3)``.
+
+        ``length``: one length or ``(n,)`` lengths [m].
+        """
         o = np.asarray(origins, dtype=float).reshape(-1, 3)
         d = np.asarray(directions, dtype=float).reshape(-1, 3)
         if d.shape != o.shape:
             raise ConfigError("directions", f"expected {o.shape} like the origins, got {d.shape}")
+        n = np.broadcast_to(np.asarray(length, dtype=float), (len(o),))
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
-        self._lines("object/rays", geo.line_segments(o, o + length * d), color)
+        self._lines("object/rays", geo.line_segments(o, o + n[:, None] * d), color)
 
     def add_contacts(
         self,
@@ -430,6 +452,31 @@ class Scene:
             ):
                 self.add_grippers(g, A, None, group="dual", names=[arm], color=rgb, opacity=0.3)
         return paths
+
+    def add_reach(
+        self, arm: str, points: ArrayLike, free: ArrayLike | None = None, *, name: str = "robot",
+        color: Sequence[float] | None = None, size: float = 0.008,
+    ) -> int:
+        """Draw the sampled reachable TCP positions of one arm (body frame, under the robot node).
+
+        Args:
+            arm: arm name (the node name). points: (n, 3) TCP positions [m].
+            free: (n,) bool, samples free of self-collision; only those are drawn.
+            color: RGB; default one colour per arm (left blue, right orange).
+
+        Returns:
+            The number of points drawn.
+        """
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        if free is not None:
+            keep = np.asarray(free, dtype=bool).reshape(-1)
+            if keep.shape != (len(p),):
+                raise ConfigError("free", f"expected ({len(p)},) like the points, got {keep.shape}")
+            p = p[keep]
+        if color is None:
+            color = {"left": ARM_RGB[0], "right": ARM_RGB[1]}.get(arm, ARM_RGB[2])
+        self.add_point_cloud(f"{name}/reach/{arm}", p, color, size=size)
+        return len(p)
 
     # --- generic pieces ------------------------------------------------------------------------
 

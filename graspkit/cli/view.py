@@ -1,0 +1,183 @@
+"""``graspkit view``: inspect a grasp database, a plan or a simulation replay in meshcat."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register the ``view`` sub-command."""
+    p = subparsers.add_parser(
+        "view",
+        help="show a database's object, contacts and grasps (and a robot, plan or replay) in meshcat",
+        description="Draw the object of a grasp database with its contact pairs coloured by quality "
+        "and grippers at the top candidates, the robot at home with the object at --object-pose "
+        "(body frame), optionally the best planned dual grasp or a recorded simulation. Starts a "
+        "meshcat server on localhost and prints its URL, or with --html writes a self-contained "
+        "page that opens offline in any browser.",
+    )
+    p.add_argument("db", metavar="DB", help="database file, or the short name of a bundled object")
+    p.add_argument("--robot", default="aerial_dual_arm_4dof",
+                   help="robot name or URDF path; 'none' for the object alone (default aerial_dual_arm_4dof)")
+    p.add_argument("--object-pose", nargs=6, type=float, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
+                   default=None, help="object pose in the body frame [m, rad] (default: the planner's "
+                   "default, below and in front of the shoulders; the origin without a robot)")
+    p.add_argument("--top", type=int, default=20, help="grippers at the best candidates (default 20)")
+    p.add_argument("--metric", default="ferrari_canny", choices=("ferrari_canny", "task", "volume"),
+                   help="ranking and colouring metric (default ferrari_canny)")
+    p.add_argument("--no-contacts", action="store_true", help="do not draw the contact pairs")
+    p.add_argument("--normals", action="store_true", help="draw the contacts' outward normals")
+    p.add_argument("--cones", action="store_true", help="friction cones at the top candidates' contacts")
+    p.add_argument("--rays", action="store_true", help="the ray grid of contact generation")
+    p.add_argument("--approach", type=float, default=None, metavar="DIST",
+                   help="approaching poses of the top candidates, backed off DIST [m]")
+    p.add_argument("--safe-volume", action="store_true", help="the airframe safe volume, transparent")
+    p.add_argument("--reach", type=int, default=0, metavar="N",
+                   help="reachable TCP positions of each arm from N samples")
+    p.add_argument("--plan", action="store_true",
+                   help="plan grasps and show the best dual grasp with the robot at its IK solution")
+    p.add_argument("--sim", type=Path, default=None, metavar="OUT.npz",
+                   help="replay a recorded simulation (graspkit simulate --record) as an animation")
+    p.add_argument("--html", type=Path, default=None, metavar="OUT.html",
+                   help="write a self-contained static page instead of starting a server")
+    p.add_argument("--png", type=Path, default=None, metavar="OUT.png",
+                   help="also save a screenshot with headless Chromium (implies a static page)")
+    p.add_argument("--size", nargs=2, type=int, default=(1000, 750), metavar=("W", "H"),
+                   help="screenshot size [px] (default 1000 750)")
+    p.add_argument("--camera", nargs=6, type=float, default=None,
+                   metavar=("EX", "EY", "EZ", "TX", "TY", "TZ"),
+                   help="camera position and target in the world frame [m] (default: frame the scene)")
+    p.add_argument("--background", choices=("white", "meshcat"), default="white",
+                   help="plain white or meshcat's gradient with grid (default white)")
+    p.add_argument("--no-open", action="store_true", help="do not open a browser on the live server")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build the scene, then write it (``--html``/``--png``) or serve it until interrupted."""
+    import numpy as np
+
+    from graspkit.cli.info import resolve_database
+    from graspkit.cli.plan import DEFAULT_OBJECT_POSE
+    from graspkit.database import GraspDatabase
+    from graspkit.errors import ConfigError
+    from graspkit.transforms import pose_from_xyz_rpy, transform_points
+    from graspkit.viz import Scene, views
+
+    if args.top < 0:
+        raise ConfigError("--top", f"must be >= 0, got {args.top}")
+    db = GraspDatabase.load(resolve_database(args.db))
+    robot = None if args.robot.lower() == "none" else _load_robot(args.robot)
+    if args.plan and robot is None:
+        raise ConfigError("--plan", "planning needs a robot (drop --robot none)")
+    pose = args.object_pose or (DEFAULT_OBJECT_POSE if robot is not None else (0.0,) * 6)
+    T_world_body = np.eye(4)  # the view is drawn in the body frame
+    T_world_object = T_world_body @ pose_from_xyz_rpy(pose)
+
+    live = args.html is None and args.png is None
+    scene = Scene.serve() if live else Scene()
+    try:
+        if args.background == "white":
+            scene.set_background((1.0, 1.0, 1.0))
+        if robot is not None:
+            scene.add_robot(robot, robot.home, T_world_body)
+            if args.safe_volume:
+                scene.add_safe_volume(robot)
+            if args.reach:
+                drawn = views.draw_reach(scene, robot, args.reach)
+                print("reach: " + ", ".join(f"{arm} {n} points" for arm, n in drawn.items()))
+        info = views.draw_database(
+            scene, db, T_world_object, top=args.top, metric=args.metric, contacts=not args.no_contacts,
+            normals=args.normals, cones=args.cones, rays=args.rays, approach_distance=args.approach,
+        )  # fmt: skip
+        mesh = info["mesh"]
+        print(f"{mesh.name}: {info['pairs']} contact pairs, {len(info['ranked'])} grippers"
+              + (f", {info['rays']} rays" if args.rays else ""))
+        if args.plan and robot is not None:
+            _show_plan(scene, robot, db, T_world_object, T_world_body)
+        if args.sim is not None:
+            _replay(scene, args.sim, robot)
+        focus = transform_points(T_world_object, mesh.bounds)
+        if robot is not None:
+            focus = np.vstack([focus, transform_points(T_world_body, scene.robot_bounds())])
+        if args.camera is not None:
+            scene.set_camera(args.camera[:3], args.camera[3:])
+        else:
+            views.frame_points(scene, focus, aspect=args.size[0] / args.size[1], margin=0.9)
+        if live:
+            return _serve(scene, args.no_open)
+        return _write(scene, args, mesh.name)
+    finally:
+        if not live:
+            scene.close()
+
+
+def _load_robot(name: str) -> Any:
+    from graspkit.robot import load_robot
+
+    return load_robot(name)
+
+
+def _show_plan(scene: Any, robot: Any, db: Any, T_world_object: Any, T_world_body: Any) -> None:
+    from graspkit.planner import plan_grasps
+    from graspkit.transforms import invert
+    from graspkit.viz import views
+
+    plan = plan_grasps(robot, db, invert(T_world_body) @ T_world_object, robot.home)
+    if not plan.grasps:
+        print(f"plan: no feasible grasp (mostly {plan.why_empty}); showing the candidates only")
+        return
+    views.draw_plan(scene, plan, 0, T_world_body)
+    best = plan.grasps[0]
+    cells = ", ".join(f"{arm} candidate {g.candidate}" for arm, g in best.arms.items())
+    print(f"plan: {len(plan.grasps)} grasps in {plan.seconds:.2f} s; best: {cells}, "
+          f"epsilon {best.ferrari_canny:.4f}")
+
+
+def _replay(scene: Any, path: Path, robot: Any) -> None:
+    from graspkit.errors import ConfigError
+    from graspkit.viz.replay import animate, load_recording
+
+    if robot is None:
+        raise ConfigError("--sim", "a replay needs the recorded robot (drop --robot none)")
+    recording = load_recording(path)
+    frames = animate(scene, recording)
+    print(f"replay: {recording.duration:.2f} s, {len(recording.times)} ticks, {frames} keyframes, "
+          f"{len(recording.event_names)} events")
+
+
+def _serve(scene: Any, no_open: bool) -> int:
+    import time
+    import webbrowser
+
+    print(f"meshcat server: {scene.url}", flush=True)
+    if not no_open:
+        webbrowser.open(scene.url, new=2)
+    print("press Ctrl-C to stop", flush=True)
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+    finally:
+        scene.close()
+    return 0
+
+
+def _write(scene: Any, args: argparse.Namespace, title: str) -> int:
+    import tempfile
+
+    from graspkit.viz.browser import screenshot
+
+    if args.html is not None:
+        scene.save_html(args.html, title=f"graspkit: {title}")
+        print(f"wrote {args.html}")
+    if args.png is not None:
+        with tempfile.TemporaryDirectory(prefix="graspkit-view-") as tmp:
+            page = scene.save_html(Path(tmp) / "scene.html", controls=False)
+            screenshot(page, args.png, size=tuple(args.size))
+        print(f"wrote {args.png}")
+    return 0
