@@ -1,0 +1,290 @@
+"""Camera model, renderer, detector, crop, EKF, tracker and the ``track`` command.
+
+References are analytic (ray–plane depths, plane normals, constant-velocity motion), a second
+path through trimesh (a mesh moved in place vs rays moved into the mesh frame), and the
+renderer's own ground-truth labels.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspkit.errors import ConfigError
+from graspkit.perception.camera import CameraIntrinsics, DepthNoise, back_project, depth_normals
+from graspkit.perception.crop import crop_cloud
+from graspkit.perception.detect import Box, ColourSegmentationDetector
+from graspkit.perception.ekf import EkfConfig, ekf_init, ekf_predict, ekf_update
+from graspkit.perception.render import Renderer
+from graspkit.perception.trajectory import OBJECT_COLOUR, look_at, pipe_renderer, pipe_trajectory
+from graspkit.transforms import axis_angle_to_matrix, invert, log_so3, make_transform, rpy_to_matrix
+
+CAMERA = CameraIntrinsics.d435(0.5)
+ORANGE = (0.95, 0.6, 0.1)
+#: a 3 m square facing +z (two triangles)
+PLANE = trimesh.Trimesh(vertices=[[-1.5, -1.5, 0], [1.5, -1.5, 0], [1.5, 1.5, 0], [-1.5, 1.5, 0]], faces=[[0, 1, 2], [0, 2, 3]])
+
+
+def _plane_pose(distance: float, tilt: float) -> np.ndarray:
+    """Pose (camera frame) of PLANE ``distance`` ahead on the optical axis, facing the camera, tilted about x."""
+    return make_transform(rpy_to_matrix([np.pi + tilt, 0.0, 0.0]), [0.0, 0.0, distance])
+
+
+# --- camera ---------------------------------------------------------------------------------------
+
+
+def test_back_projection_inverts_projection() -> None:
+    rng = np.random.default_rng(0)
+    pix = rng.choice(CAMERA.width * CAMERA.height, 200, replace=False)
+    r, c = np.divmod(pix, CAMERA.width)
+    depth = np.zeros((CAMERA.height, CAMERA.width))
+    depth[r, c] = rng.uniform(0.3, 3.0, 200)
+    points = back_project(depth, CAMERA)[r, c]
+    np.testing.assert_allclose(points[:, 2], depth[r, c])
+    np.testing.assert_allclose(CAMERA.project(points), np.stack([c, r], axis=1), atol=1e-9)
+
+
+def test_scaled_camera_keeps_the_field_of_view() -> None:
+    full = CameraIntrinsics.d435()
+    fov = 2 * np.arctan(full.width / 2 / full.fx)
+    half = full.scaled(0.5)
+    assert (half.width, half.height) == (320, 240)
+    assert 2 * np.arctan(half.width / 2 / half.fx) == pytest.approx(fov)
+    with pytest.raises(ConfigError):
+        CameraIntrinsics(fx=-1.0)
+
+
+def test_depth_noise_std_grows_with_the_square_of_the_distance() -> None:
+    noise = DepthNoise(quantum=0.0, dropout=0.0)
+    rng = np.random.default_rng(0)
+    for z in (0.5, 1.0, 2.0):
+        d = noise.apply(np.full(200_000, z), np.ones(200_000), rng)
+        assert np.std(d - z) == pytest.approx(noise.floor + noise.coefficient * z**2, rel=0.02)
+        assert np.mean(d) == pytest.approx(z, abs=1e-4)
+
+
+def test_renderer_depth_of_a_plane_matches_the_ray_plane_intersection() -> None:
+    T = _plane_pose(0.8, 0.4)
+    frame = Renderer(CAMERA, [(PLANE, ORANGE)], noise=None).render([T])
+    n, p0 = T[:3, 2], T[:3, 3]
+    rays = CAMERA.pixel_rays
+    z_true = (n @ p0) / (rays @ n)  # ray r·z hits n·x = n·p0 at z = n·p0 / (n·r)
+    depth = frame.depth.ravel()
+    assert np.all(depth > 0)
+    np.testing.assert_allclose(depth, z_true, rtol=2e-5)
+
+
+def test_grazing_surfaces_and_too_close_surfaces_read_no_depth() -> None:
+    noise = DepthNoise(dropout=0.0, coefficient=0.0, floor=0.0, quantum=0.0, grazing_cosine=0.2)
+    grazing = Renderer(CAMERA, [(PLANE, ORANGE)], noise=noise).render([_plane_pose(0.8, np.radians(85))])
+    facing = Renderer(CAMERA, [(PLANE, ORANGE)], noise=noise).render([_plane_pose(0.8, 0.0)])
+    too_close = Renderer(CAMERA, [(PLANE, ORANGE)], noise=None).render([_plane_pose(0.15, 0.0)])
+    rays = CAMERA.pixel_rays / np.linalg.norm(CAMERA.pixel_rays, axis=1, keepdims=True)
+    cosine = np.abs(rays @ _plane_pose(0.8, np.radians(85))[:3, 2]).reshape(CAMERA.height, CAMERA.width)
+    hit = grazing.labels == 0
+    assert np.any(hit & (cosine < 0.2)) and np.any(hit & (cosine > 0.2))
+    # the plane's near end also comes closer than the 0.2 m minimum depth
+    n = _plane_pose(0.8, np.radians(85))[:3, 2]
+    z = ((n @ [0.0, 0.0, 0.8]) / (CAMERA.pixel_rays @ n)).reshape(cosine.shape)
+    expected = (cosine >= 0.2) & (z >= CAMERA.min_depth)
+    np.testing.assert_array_equal(grazing.depth[hit] > 0, expected[hit])
+    assert np.all(facing.depth > 0)
+    assert np.all(too_close.depth == 0)  # the D435 sees from 0.2 m
+
+
+def test_rays_moved_into_the_mesh_frame_render_like_the_mesh_moved_in_place() -> None:
+    mesh = trimesh.creation.annulus(r_min=0.03, r_max=0.08, height=0.05)
+    T = make_transform(rpy_to_matrix([0.5, -0.3, 0.8]), [0.02, -0.01, 0.5])
+    frame = Renderer(CAMERA, [(mesh, ORANGE)], noise=None).render([T])
+    moved = mesh.copy()
+    moved.apply_transform(T)
+    rays = CAMERA.pixel_rays / np.linalg.norm(CAMERA.pixel_rays, axis=1, keepdims=True)
+    locs, idx, _ = moved.ray.intersects_location(np.zeros_like(rays), rays, multiple_hits=False)
+    ref = np.zeros(len(rays))
+    ref[idx] = locs[:, 2]
+    np.testing.assert_array_equal(frame.depth.ravel() > 0, ref > 0)
+    np.testing.assert_allclose(frame.depth.ravel(), ref, atol=1e-5)
+
+
+def test_depth_normals_of_a_tilted_plane_match_its_normal() -> None:
+    T = _plane_pose(0.7, 0.5)
+    frame = Renderer(CAMERA, [(PLANE, ORANGE)], noise=None).render([T])
+    rows, cols = np.mgrid[20:220:10, 20:300:10]
+    _, normals, valid = depth_normals(frame.depth, CAMERA, rows.ravel(), cols.ravel())
+    assert valid.all()
+    np.testing.assert_allclose(normals, np.tile(T[:3, 2], (valid.sum(), 1)), atol=2e-3)
+
+
+# --- detector and crop ----------------------------------------------------------------------------
+
+
+def _crawler_frame(noise: DepthNoise | None = None):
+    from graspkit.mesh import load_mesh
+
+    seq = pipe_trajectory(0.1)
+    r = pipe_renderer(load_mesh("crawler").trimesh, CAMERA, noise=noise)
+    return r.render([seq.T_camera_object[0]], seq.T_camera_world), seq.T_camera_object[0]
+
+
+def test_colour_detector_boxes_the_object_as_the_ground_truth_labels_do() -> None:
+    frame, _ = _crawler_frame(DepthNoise())
+    boxes = ColourSegmentationDetector(colour=OBJECT_COLOUR)(frame.rgb)
+    rows, cols = np.nonzero(frame.labels == 0)
+    best = boxes[0]
+    assert abs(best.x0 - cols.min()) <= 2 and abs(best.x1 - 1 - cols.max()) <= 2
+    assert abs(best.y0 - rows.min()) <= 2 and abs(best.y1 - 1 - rows.max()) <= 2
+    assert best.score > 0.9
+
+
+def test_colour_detector_finds_nothing_without_the_object_and_ranks_the_larger_blob_first() -> None:
+    img = np.zeros((60, 80, 3), np.uint8)
+    det = ColourSegmentationDetector(colour=ORANGE, stride=1, min_pixels=10)
+    assert det(img) == []
+    img[5:15, 5:15] = np.round(np.array(ORANGE) * 255)
+    img[30:50, 40:70] = np.round(np.array(ORANGE) * 0.8 * 255)  # shaded, same chromaticity
+    boxes = det(img)
+    assert [(b.x0, b.y0, b.x1, b.y1) for b in boxes] == [(40, 30, 70, 50), (5, 5, 15, 15)]
+
+
+def test_crop_keeps_object_points_on_the_surface_and_the_cleaning_sphere_drops_the_pipe() -> None:
+    from graspkit.mesh import load_mesh
+
+    frame, T = _crawler_frame()
+    mesh = load_mesh("crawler").trimesh
+    rows, cols = np.nonzero(frame.labels == 0)
+    box = Box(int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1, 1.0).grown(10, CAMERA.width, CAMERA.height)
+    cloud = crop_cloud(frame.rgb, frame.depth, box, CAMERA, max_points=800)
+    assert len(cloud) == 800
+    centre = T[:3, :3] @ mesh.bounds.mean(axis=0) + T[:3, 3]
+    radius = np.linalg.norm(mesh.extents) / 2 + 0.005
+    clean = crop_cloud(frame.rgb, frame.depth, box, CAMERA, max_points=800, centre=centre, radius=radius)
+    assert np.all(np.linalg.norm(clean.points - centre, axis=1) <= radius)
+    on_object = np.abs(trimesh.proximity.signed_distance(mesh, (clean.points - T[:3, 3]) @ T[:3, :3])) < 1e-3
+    on_object_all = np.abs(trimesh.proximity.signed_distance(mesh, (cloud.points - T[:3, 3]) @ T[:3, :3])) < 1e-3
+    assert on_object.mean() > on_object_all.mean()
+    np.testing.assert_allclose(np.linalg.norm(cloud.normals, axis=1), 1.0)
+    assert np.all(np.einsum("ij,ij->i", cloud.normals, cloud.points) < 0)  # facing the camera
+
+
+# --- EKF ------------------------------------------------------------------------------------------
+
+
+def _motion(t: float) -> np.ndarray:
+    v, w = np.array([0.1, -0.05, 0.02]), np.array([0.0, 0.3, 0.2])
+    ang = np.linalg.norm(w) * t
+    return make_transform(axis_angle_to_matrix(w / np.linalg.norm(w), ang), np.array([0.0, 0.0, 0.6]) + v * t)
+
+
+def test_ekf_predict_moves_the_pose_by_its_velocities_and_grows_the_covariance() -> None:
+    cfg = EkfConfig()
+    s = ekf_init(_motion(0.0), 0.0, cfg)
+    s = type(s)(T_camera_object=s.T_camera_object, velocity=np.array([0.1, -0.05, 0.02, 0.0, 0.3, 0.2]),
+                covariance=s.covariance, stamp=0.0)  # fmt: skip
+    p = ekf_predict(s, 0.5, cfg)
+    np.testing.assert_allclose(p.T_camera_object, _motion(0.5), atol=1e-12)
+    assert np.all(np.diag(p.covariance) > np.diag(s.covariance))
+    with pytest.raises(ConfigError):
+        ekf_predict(p, 0.2, cfg)
+
+
+def test_ekf_filters_noisy_poses_below_the_measurement_noise_and_learns_the_velocity() -> None:
+    cfg = EkfConfig(acceleration_noise=0.05, angular_acceleration_noise=0.2, position_noise=0.003, rotation_noise=0.02)
+    rng = np.random.default_rng(0)
+    state = None
+    err_meas, err_filt = [], []
+    for k in range(300):
+        t = k / 30
+        T = _motion(t)
+        noisy = make_transform(axis_angle_to_matrix(*_random_axis_angle(rng, 0.02)) @ T[:3, :3],
+                               T[:3, 3] + rng.normal(0, 0.003, 3))  # fmt: skip
+        state = ekf_init(noisy, t, cfg) if state is None else ekf_update(ekf_predict(state, t, cfg), noisy, cfg)[0]
+        if k >= 60:
+            err_meas.append(np.linalg.norm(noisy[:3, 3] - T[:3, 3]))
+            err_filt.append(np.linalg.norm(state.T_camera_object[:3, 3] - T[:3, 3]))
+    assert np.sqrt(np.mean(np.square(err_filt))) < 0.6 * np.sqrt(np.mean(np.square(err_meas)))
+    np.testing.assert_allclose(state.velocity[:3], [0.1, -0.05, 0.02], atol=0.02)
+    np.testing.assert_allclose(state.velocity[3:], [0.0, 0.3, 0.2], atol=0.1)
+    np.testing.assert_allclose(state.covariance, state.covariance.T, atol=1e-12)
+
+
+def _random_axis_angle(rng: np.random.Generator, std: float) -> tuple[np.ndarray, float]:
+    v = rng.normal(0, std, 3)
+    return v / np.linalg.norm(v), float(np.linalg.norm(v))
+
+
+def test_ekf_gate_rejects_a_pose_far_from_the_prediction() -> None:
+    cfg = EkfConfig()
+    s = ekf_predict(ekf_init(_motion(0.0), 0.0, cfg), 1 / 30, cfg)
+    far = _motion(0.0) @ make_transform(rpy_to_matrix([0.0, 0.0, np.pi / 2]), [0.1, 0.0, 0.0])
+    new, accepted, d2 = ekf_update(s, far, cfg)
+    assert not accepted and d2 > cfg.gate
+    assert new is s
+
+
+# --- tracker, simulator hook, CLI -----------------------------------------------------------------
+
+
+def _track(seconds: float, start: float, rate: float):
+    from graspkit.mesh import load_mesh
+    from graspkit.perception.icp import ObjectModel
+    from graspkit.perception.tracker import Tracker
+
+    mesh = load_mesh("crawler").trimesh
+    seq = pipe_trajectory(seconds, rate, start=start)
+    renderer = pipe_renderer(mesh, CAMERA, noise=DepthNoise(), seed=1)
+    tracker = Tracker(ObjectModel.from_mesh(mesh, OBJECT_COLOUR), CAMERA, ColourSegmentationDetector(colour=OBJECT_COLOUR))
+    out = []
+    for t, T in zip(seq.stamps, seq.T_camera_object):
+        frame = renderer.render([T], seq.T_camera_world)
+        out.append((tracker.update(frame.rgb, frame.depth, float(t)), T, int((frame.labels == 0).sum())))
+    return out
+
+
+def test_tracker_follows_the_crawler_along_the_pipe_within_5_mm_and_2_degrees() -> None:
+    out = _track(2.0, 0.0, 15.0)
+    assert all(est.found for est, _, _ in out)
+    dp = [np.linalg.norm(e.T_camera_object[:3, 3] - T[:3, 3]) for e, T, _ in out]
+    dr = [np.degrees(np.linalg.norm(log_so3(e.T_camera_object[:3, :3] @ T[:3, :3].T))) for e, T, _ in out]
+    icp = [np.linalg.norm(e.T_camera_object_icp[:3, 3] - T[:3, 3]) for e, T, _ in out if e.measured]
+    assert np.sqrt(np.mean(np.square(dp))) < 0.005 and np.sqrt(np.mean(np.square(dr))) < 2.0
+    assert len(icp) >= 0.9 * len(out)
+    assert out[-1][0].covariance.shape == (6, 6) and out[-1][0].velocity.shape == (6,)
+
+
+def test_tracker_reports_lost_while_the_object_is_out_of_view_and_recovers_when_it_returns() -> None:
+    out = _track(8.0, 11.5, 6.0)  # the crawler leaves the view at ~12.5 s and is back by ~17 s
+    gone = [i for i, (_, _, px) in enumerate(out) if px == 0]
+    assert gone, "the sequence should take the object out of view"
+    # lost at the latest lost_after (5) frames after it disappeared, and for as long as it is away
+    assert not any(out[i][0].found for i in gone[5:])
+    est, T, _ = out[-1]
+    assert est.found and np.linalg.norm(est.T_camera_object[:3, 3] - T[:3, 3]) < 0.005
+
+
+def test_simulated_perception_estimates_the_true_pose_from_a_rendered_frame() -> None:
+    from graspkit.mesh import load_mesh
+    from graspkit.perception.simulated import SimulatedPerception
+
+    sim = SimulatedPerception(load_mesh("crawler"), seed=3)
+    T_cw = invert(look_at([0.4, 0.0, 0.5], [0.0, 0.0, 0.0]))
+    T = T_cw @ make_transform(rpy_to_matrix([0.0, 0.0, 0.3]), [0.0, -0.08, 0.0])
+    ests = [sim.observe(T, k / 30) for k in range(3)]
+    assert ests[-1].found
+    assert np.linalg.norm(ests[-1].T_camera_object[:3, 3] - T[:3, 3]) < 0.005
+    assert sim.last_frame is not None and sim.last_frame.rgb.shape == (240, 320, 3)
+
+
+def test_track_command_prints_the_required_json_keys(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
+    from graspkit.cli import main
+
+    png = tmp_path / "track.png"
+    assert main(["track", "--seconds", "0.5", "--rate", "10", "--resolution", "0.5", "--json", "--plot", str(png)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("rmse_position_icp", "rmse_position_ekf", "rmse_orientation_deg_ekf", "ms_per_frame", "frames", "lost_frames"):
+        assert key in out
+    assert out["frames"] == 5 and out["lost_frames"] == 0
+    assert out["rmse_position_ekf"] < 0.005
+    assert png.stat().st_size > 10_000
