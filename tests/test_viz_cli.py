@@ -1,0 +1,123 @@
+"""``graspkit view``: the pages it writes hold the requested scene; the live server answers."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graspkit.cli import main
+from graspkit.database import GraspDatabase
+from graspkit.robot import load_robot
+from graspkit.viz import geometry
+from test_viz import by_path, decode_page
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def view(tmp_path: Path, *args: str) -> tuple[int, list[dict], Path]:
+    out = tmp_path / "view.html"
+    code = main(["view", *args, "--html", str(out)])
+    return code, (decode_page(out.read_text()) if out.exists() else []), out
+
+
+def test_object_view_draws_contacts_rays_cones_and_top_grippers(tmp_path, capsys) -> None:
+    code, commands, _ = view(tmp_path, "u_shape", "--robot", "none", "--top", "5", "--rays", "--cones",
+                             "--normals", "--approach", "0.04")
+    assert code == 0
+    paths = set(by_path(commands, "set_object"))
+    expected = {
+        "/meshcat/object/mesh", "/meshcat/object/rays", "/meshcat/object/contacts/points",
+        "/meshcat/object/contacts/pairs", "/meshcat/object/contacts/normals",
+        "/meshcat/object/friction_cones", "/meshcat/object/approach/paths",
+        *(f"/meshcat/object/grasps/{i:03d}" for i in range(5)),
+        *(f"/meshcat/object/approach/{i:03d}" for i in range(5)),
+    }  # fmt: skip
+    assert expected <= paths
+    assert not any(p.startswith("/meshcat/robot") for p in paths)
+    assert "/meshcat/object/grasps/005" not in paths
+    assert "84 contact pairs, 5 grippers" in capsys.readouterr().out
+
+
+def test_contact_colours_follow_the_best_quality_of_each_pair(tmp_path) -> None:
+    code, commands, _ = view(tmp_path, "u_shape", "--robot", "none", "--top", "0")
+    assert code == 0
+    db = GraspDatabase.load(ROOT / "grasp_db" / "u_shape.gkdb")
+    best = np.full(db.n_pairs, np.nan)  # brute force over candidates
+    eps = db.metric("ferrari_canny")
+    for row, pair in enumerate(db.columns["candidates/pair_index"]):
+        if db.force_closure[row] and np.isfinite(eps[row]) and not best[pair] >= eps[row]:
+            best[pair] = eps[row]
+    cmd = by_path(commands, "set_object")["/meshcat/object/contacts/points"]
+    attrs = cmd["object"]["geometries"][0]["data"]["attributes"]
+    colours = np.frombuffer(attrs["color"]["array"].data, dtype=np.float32).reshape(-1, 3)
+    points = np.frombuffer(attrs["position"]["array"].data, dtype=np.float32).reshape(-1, 3)
+    assert np.allclose(points, db.pairs.points.reshape(-1, 3), atol=1e-6)
+    assert np.allclose(colours, np.repeat(geometry.quality_colors(best), 2, axis=0), atol=1e-6)
+
+
+def test_robot_view_places_the_object_at_the_body_frame_pose(tmp_path) -> None:
+    code, commands, _ = view(tmp_path, "crawler", "--object-pose", "0.2", "0", "-0.3", "0", "0", "0.5",
+                             "--safe-volume", "--top", "3")
+    assert code == 0
+    robot = load_robot("aerial_dual_arm_4dof")
+    paths = set(by_path(commands, "set_object"))
+    assert {f"/meshcat/robot/visuals/{g.name}" for g in robot.visual_model.geometryObjects} <= paths
+    assert "/meshcat/robot/safe_volume/safe_volume_0" in paths
+    T = np.array(by_path(commands, "set_transform")["/meshcat/object"]["matrix"]).reshape(4, 4).T
+    assert np.allclose(T[:3, 3], [0.2, 0.0, -0.3])
+    assert np.allclose(T[:2, 0], [np.cos(0.5), np.sin(0.5)])
+
+
+def test_replay_file_becomes_an_animation(tmp_path, capsys) -> None:
+    robot = load_robot("aerial_dual_arm_4dof")
+    n = 16
+    times = np.linspace(0.0, 0.5, n)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    rec = tmp_path / "out.npz"
+    np.savez(rec, times=times, q=np.tile(robot.home, (n, 1)), T_world_body=T, T_world_object=T)
+    code, commands, _ = view(tmp_path, "crawler", "--top", "0", "--sim", str(rec))
+    assert code == 0
+    assert sum(c["type"] == "set_animation" for c in commands) == 1
+    assert "replay: 0.50 s, 16 ticks, 16 keyframes" in capsys.readouterr().out
+
+
+def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys) -> None:
+    assert main(["view", "u_shape", "--top", "-1", "--html", str(tmp_path / "x.html")]) == 2
+    assert "--top: must be >= 0" in capsys.readouterr().err
+    assert main(["view", "u_shape", "--robot", "none", "--plan", "--html", str(tmp_path / "x.html")]) == 2
+    assert "planning needs a robot" in capsys.readouterr().err
+    assert main(["view", str(tmp_path / "missing.gkdb"), "--html", str(tmp_path / "x.html")]) == 2
+
+
+def test_live_view_prints_its_url_serves_the_page_and_stops_on_ctrl_c() -> None:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "graspkit", "view", "u_shape", "--robot", "none", "--no-open"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        url = None
+        deadline = time.monotonic() + 60
+        while url is None and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            if line.startswith("meshcat server: "):
+                url = line.split(": ", 1)[1].strip()
+        assert url is not None and url.startswith("http://127.0.0.1:"), proc.stderr.read()
+        with urllib.request.urlopen(url, timeout=10) as response:
+            assert b"meshcat" in response.read().lower()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
