@@ -11,13 +11,12 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
-import pytest
+from test_viz import by_path, decode_page
 
 from graspkit.cli import main
 from graspkit.database import GraspDatabase
 from graspkit.robot import load_robot
 from graspkit.viz import geometry
-from test_viz import by_path, decode_page
 
 ROOT = Path(__file__).resolve().parents[1]
 
