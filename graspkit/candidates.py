@@ -168,31 +168,41 @@ def collision_free(mesh: ObjectMesh, T_object_tcp: FloatArray, aperture: FloatAr
 
     A box collides when one of its probe segments touches the surface; a box none of whose
     segments does is either clear or buried in the object, which one inside test of its centre
-    tells apart. Fingers are tested first and the palm only for poses whose fingers are clear.
+    tells apart. Most rejected poses collide grossly, so every box is first probed along its 12
+    edges and 3 centre lines only, and the full lattice is cast for the poses still clear:
+    fingers before the palm, each stage on the survivors of the one before.
     """
     T_object_tcp = np.asarray(T_object_tcp, dtype=np.float64)
     ext, centres = gripper.box_geometry(aperture)
     free = np.ones(len(T_object_tcp), dtype=bool)
-    for k in (0, 1, 2):
-        idx = np.flatnonzero(free)
-        if len(idx) == 0:
-            break
-        q, axis = probe_lines(ext[0, k], probe_spacing)
-        per_chunk = max(1, _CHUNK // len(q))
-        for c0 in range(0, len(idx), per_chunk):
-            sel = idx[c0:c0 + per_chunk]
-            R = T_object_tcp[sel, :3, :3]
-            p = T_object_tcp[sel, :3, 3]
-            centre = np.einsum("sij,sj->si", R, centres[sel, k]) + p         # (s, 3) object frame
-            start = np.einsum("sij,lj->sli", R, q) + centre[:, None, :]      # (s, L, 3)
-            direction = np.moveaxis(R[:, :, axis], 1, 2)                     # (s, L, 3)
-            length = np.broadcast_to(ext[0, k][axis], (len(sel), len(q)))
-            crossed = segments_cross(mesh, start.reshape(-1, 3), direction.reshape(-1, 3),
-                                     length.reshape(-1)).reshape(len(sel), len(q)).any(axis=1)
-            buried = np.zeros(len(sel), dtype=bool)
-            buried[~crossed] = contains_points(mesh, centre[~crossed])
-            free[sel] = ~(crossed | buried)
+    coarse = float(np.max(ext[0])) * 2.0  # a spacing wider than the box: edges and centre lines
+    for spacing in (coarse, probe_spacing):
+        for k in (0, 1, 2):
+            idx = np.flatnonzero(free)
+            if len(idx) == 0:
+                return free
+            q, axis = probe_lines(ext[0, k], spacing)
+            per_chunk = max(1, _CHUNK // len(q))
+            for c0 in range(0, len(idx), per_chunk):
+                sel = idx[c0:c0 + per_chunk]
+                free[sel] = ~_box_hits(mesh, T_object_tcp[sel], centres[sel, k], ext[0, k], q,
+                                       axis, inside_test=spacing == coarse)
     return free
+
+
+def _box_hits(mesh: ObjectMesh, T: FloatArray, centre_tcp: FloatArray, extents: FloatArray,
+              q: FloatArray, axis: IntArray, *, inside_test: bool) -> BoolArray:
+    """Whether a gripper box (centre (s, 3) in the TCP frames T (s, 4, 4)) meets the object."""
+    R, p = T[:, :3, :3], T[:, :3, 3]
+    centre = np.einsum("sij,sj->si", R, centre_tcp) + p                 # (s, 3) object frame
+    start = np.einsum("sij,lj->sli", R, q) + centre[:, None, :]         # (s, L, 3)
+    direction = np.moveaxis(R[:, :, axis], 1, 2)                        # (s, L, 3)
+    length = np.broadcast_to(extents[axis], (len(T), len(q)))
+    hit = segments_cross(mesh, start.reshape(-1, 3), direction.reshape(-1, 3),
+                         length.reshape(-1)).reshape(len(T), len(q)).any(axis=1)
+    if inside_test:
+        hit[~hit] = contains_points(mesh, centre[~hit])
+    return hit
 
 
 # --- candidates -----------------------------------------------------------------------------------
