@@ -93,6 +93,13 @@ def test_top_agrees_with_the_quality_modules_ranking() -> None:
     assert np.array_equal(db.ranking("ferrari_canny"), order)
 
 
+@pytest.mark.parametrize("k", [1, 2, 5, 11, 25])
+def test_the_partition_shortcut_of_top_index_equals_the_full_ranking_with_ties(k: int) -> None:
+    db = synthetic_database(n_candidates=400, seed=7)  # ε rounded to 0.01: many ties
+    for metric in ("ferrari_canny", "task"):
+        assert np.array_equal(db.top_index(k, metric), db.ranking(metric)[:k])
+
+
 def test_top_rejects_unknown_metrics_and_negative_k() -> None:
     db = synthetic_database()
     with pytest.raises(UnknownNameError, match="valid metrics: ferrari_canny, task, volume"):

@@ -332,3 +332,18 @@ def test_writers_killed_at_random_moments_always_leave_an_old_or_new_file(tmp_pa
         meta_back, _ = fmt.read_file(path)  # never raises: old or new, complete
         generations.add(meta_back.get("generation", "old"))
     assert generations <= {"old", "new"}
+
+
+def test_the_reader_in_the_format_docs_reads_a_bundled_file_without_graspkit(monkeypatch: pytest.MonkeyPatch) -> None:
+    from graspkit.assets import bundled_database
+    from graspkit.database import GraspDatabase
+
+    doc = (REPO / "docs" / "db_format.md").read_text()
+    code = doc.split("## Reading without graspkit")[1].split("```python")[1].split("```")[0]
+    assert "graspkit" not in code
+    monkeypatch.chdir(bundled_database("crawler").parent)
+    namespace: dict = {}
+    exec(code, namespace)
+    db = GraspDatabase.load(bundled_database("crawler"))
+    assert namespace["meta"] == db.meta
+    assert np.array_equal(namespace["T"], db.T_object_tcp)

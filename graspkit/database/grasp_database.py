@@ -306,16 +306,32 @@ class GraspDatabase:
 
     def ranking(self, metric: str = "ferrari_canny") -> IntArray:
         """Candidate rows best first: force closure first, then ``metric`` descending (NaN last),
-        then row order (a stable, deterministic tie-break)."""
+        then row order (a stable, deterministic tie-break; the order of ``quality.rank_grasps``)."""
         values = self.metric(metric)
-        key = np.where(np.isnan(values), np.inf, -values)
-        return np.lexsort((np.arange(len(self)), key, ~self.force_closure))
+        # two stable passes: by metric (numpy sorts NaN last), then by the force-closure class
+        by_value = np.argsort(-values, kind="stable")
+        return by_value[np.argsort(~self.force_closure[by_value], kind="stable")]
+
+    def top_index(self, k: int, metric: str = "ferrari_canny") -> IntArray:
+        """The rows of the ``k`` best candidates, best first (``ranking(metric)[:k]``, faster).
+
+        For ``k`` much smaller than the database only the force-closure candidates above the
+        k-th value are sorted (a partition, then a sort of about ``k`` rows).
+        """
+        if k < 0:
+            raise ConfigError("k", f"must be >= 0, got {k}")
+        values = self.metric(metric)
+        rows = np.flatnonzero(self.force_closure & ~np.isnan(values))
+        if k == 0 or 8 * k > len(self) or len(rows) < k:
+            return self.ranking(metric)[:k]
+        negated = -values[rows]
+        kth = np.partition(negated, k - 1)[k - 1]
+        chosen = rows[negated <= kth]  # every tie of the k-th value, so the row tie-break holds
+        return chosen[np.lexsort((chosen, -values[chosen]))][:k]
 
     def top(self, k: int, metric: str = "ferrari_canny") -> GraspDatabase:
         """The ``k`` best candidates (see :meth:`ranking`), best first, as a smaller database."""
-        if k < 0:
-            raise ConfigError("k", f"must be >= 0, got {k}")
-        return self.subset(self.ranking(metric)[:k])
+        return self.subset(self.top_index(k, metric))
 
     def filter(
         self,
@@ -382,8 +398,9 @@ class GraspDatabase:
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or not np.allclose(T[3], [0, 0, 0, 1]):
             raise ConfigError("T_frame_object", "not a rigid transform (rotation not orthonormal)")
         poses = np.matmul(T, self.columns["candidates/T_object_tcp"])
-        points = self.columns["candidates/points"] @ R.T + p
-        normals = self.columns["candidates/normals"] @ R.T
+        # (N, 2, 3) -> (2N, 3) is a view, so each of these is one matrix product
+        points = (self.columns["candidates/points"].reshape(-1, 3) @ R.T + p).reshape(-1, 2, 3)
+        normals = (self.columns["candidates/normals"].reshape(-1, 3) @ R.T).reshape(-1, 2, 3)
         return TransformedGrasps(
             T_frame_tcp=_readonly(poses), points=_readonly(points), normals=_readonly(normals),
             width=self.columns["candidates/width"], index=_readonly(np.arange(len(self))),
