@@ -198,8 +198,9 @@ def _box_hits(mesh: ObjectMesh, T: FloatArray, centre_tcp: FloatArray, extents: 
     start = np.einsum("sij,lj->sli", R, q) + centre[:, None, :]         # (s, L, 3)
     direction = np.moveaxis(R[:, :, axis], 1, 2)                        # (s, L, 3)
     length = np.broadcast_to(extents[axis], (len(T), len(q)))
-    hit = segments_cross(mesh, start.reshape(-1, 3), direction.reshape(-1, 3),
-                         length.reshape(-1)).reshape(len(T), len(q)).any(axis=1)
+    crossed = segments_cross(mesh, start.reshape(-1, 3), direction.reshape(-1, 3),
+                             length.reshape(-1)).reshape(len(T), len(q))
+    hit: BoolArray = np.asarray(crossed.any(axis=1))
     if inside_test:
         hit[~hit] = contains_points(mesh, centre[~hit])
     return hit
