@@ -135,7 +135,10 @@ class SerialChain:
         J = np.zeros((N, 6, self.dof))
         for col, z, origin, revolute in axes:
             if revolute:
-                J[:, :3, col] = np.cross(z, p_tcp - origin)
+                r = p_tcp - origin  # z × r, written out: np.cross costs 5× more on (N, 3)
+                J[:, 0, col] = z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1]
+                J[:, 1, col] = z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2]
+                J[:, 2, col] = z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]
                 J[:, 3:, col] = z
             else:
                 J[:, :3, col] = z
@@ -183,7 +186,7 @@ class SeedTable:
     """
 
     def __init__(
-        self, robot: Any, arm: str, size: int = 4096, rng: int = 0, length_scale: float = 0.1,
+        self, robot: Any, arm: str, size: int = 16384, rng: int = 0, length_scale: float = 0.1,
         chain: SerialChain | None = None,
     ) -> None:
         if size < 1:
@@ -197,34 +200,38 @@ class SeedTable:
         )
         T, _ = self.chain.forward(Q, jacobian=False)
         self.q_arm: FloatArray = Q[:, idx]
-        self.positions: FloatArray = T[:, :3, 3].copy()
-        self.rotations: FloatArray = T[:, :3, :3].reshape(size, 9).copy()
+        self.q_arm.setflags(write=False)
+        self.poses: FloatArray = T
         self.length_scale = float(length_scale)
-        self._p2 = np.einsum("si,si->s", self.positions, self.positions)
+        self._trees: dict[int | None, Any] = {}
 
     def __len__(self) -> int:
         return len(self.q_arm)
+
+    def _embed(self, T: FloatArray, axis: int | None) -> FloatArray:
+        # Euclidean distance in this embedding is the pose distance of the docstring:
+        # ‖ρ/√2 (R_a − R_b)‖_F² = ρ² (3 − tr(R_aᵀR_b)), ‖ρ (a − b)‖² = 2ρ² (1 − a·b)
+        p = T[:, :3, 3]
+        rho = self.length_scale
+        if axis is None:
+            return np.hstack([p, (rho / np.sqrt(2.0)) * T[:, :3, :3].reshape(-1, 9)])
+        if axis >= 0:
+            return np.hstack([p, rho * T[:, :3, axis]])
+        return np.array(p)
 
     def nearest(self, T_targets: FloatArray, k: int = 1, axis: int | None = None) -> IntArray:
         """Indices ``(N, k)`` of the k table entries nearest to each target, nearest first.
 
         ``axis``: compare only that TCP axis (0, 1, 2) instead of the whole rotation (for
-        position-plus-axis tasks).
+        position-plus-axis tasks); a negative axis compares positions only. A k-d tree over the
+        pose embedding answers exactly (built once per ``axis``).
         """
-        T_targets = np.asarray(T_targets, dtype=float)
-        p = T_targets[:, :3, 3]
-        d = np.einsum("ni,ni->n", p, p)[:, None] + self._p2[None, :] - 2.0 * p @ self.positions.T
-        rho2 = self.length_scale**2
-        if axis is None:
-            tr = T_targets[:, :3, :3].reshape(-1, 9) @ self.rotations.T
-            d += rho2 * (3.0 - tr)
-        elif axis >= 0:
-            a = T_targets[:, :3, axis]
-            b = self.rotations.reshape(-1, 3, 3)[:, :, axis]
-            d += rho2 * 2.0 * (1.0 - a @ b.T)
-        k = min(k, len(self))
-        if k == len(self):
-            return np.argsort(d, axis=1)
-        part = np.argpartition(d, k - 1, axis=1)[:, :k]
-        order = np.take_along_axis(d, part, axis=1).argsort(axis=1)
-        return np.take_along_axis(part, order, axis=1)
+        from scipy.spatial import cKDTree
+
+        T_targets = np.asarray(T_targets, dtype=float).reshape(-1, 4, 4)
+        key = None if axis is None else (axis if axis >= 0 else -1)
+        if key not in self._trees:
+            self._trees[key] = cKDTree(self._embed(self.poses, key))
+        k = max(1, min(k, len(self)))
+        _, ind = self._trees[key].query(self._embed(T_targets, key), k=k)
+        return np.asarray(ind, dtype=np.int64).reshape(len(T_targets), k)

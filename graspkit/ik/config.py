@@ -21,10 +21,14 @@ class IKConfig:
         tol_position: convergence tolerance on the task position error [m].
         tol_orientation: convergence tolerance on the task orientation error [rad].
         damping_min: λ_min, damping always added (Eq. 9: JᵀWJ + λ²I) [same unit as √W·J].
-        damping_max: λ_max reached at a singularity (λ² = λ_min² + λ_max² (1 − w/w₀)²).
+        damping_max: λ_max reached at a singularity (λ² = λ_min² + λ_max² (1 − w/w₀)² · fade).
         manipulability_threshold: w₀, the normalised weighted manipulability Π σᵢ / σ̄ᵏ of the
             task Jacobian (1 isotropic, 0 singular) below which the damping grows
             (Nakamura–Hanafusa schedule).
+        damping_error_scale: e_ref [weighted error units, ~m]: the singularity damping is scaled
+            by min(1, ‖e_w‖/e_ref), so it fades near the target (quadratic convergence even at a
+            singular target, after Sugihara's error-dependent damping) and the step stays
+            bounded (|Δθ| ≤ √(‖e_w‖ e_ref)/(2λ_max) at an exact singularity).
         max_step: largest joint change per step, infinity norm [rad or m].
         gain: fraction of the Gauss–Newton step taken (1 = full step).
         dt: QP step period [s]; the step is bounded by ``velocity_scale · v_max · dt``.
@@ -41,6 +45,7 @@ class IKConfig:
     damping_min: float = 1e-3
     damping_max: float = 0.2
     manipulability_threshold: float = 1e-3
+    damping_error_scale: float = 0.1
     max_step: float = 0.4
     gain: float = 1.0
     dt: float = 0.1
@@ -60,7 +65,8 @@ class IKConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(name, f"must be a positive finite number, got {value}")
-        for name in ("damping_min", "damping_max", "manipulability_threshold", "qp_damping"):
+        for name in ("damping_min", "damping_max", "manipulability_threshold", "qp_damping",
+                     "damping_error_scale"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ConfigError(name, f"must be >= 0, got {value}")

@@ -3,10 +3,10 @@
 Δθ = (JᵀWJ + λ²I)⁻¹ JᵀW e, solved in whichever of the two equivalent forms has the smaller
 matrix (``J_wᵀ(J_w J_wᵀ + λ²I)⁻¹e_w`` when the task has fewer rows than the arm has joints) with
 LAPACK's Cholesky solver ``dposv`` (5× faster than ``np.linalg.solve`` on 6×6 from Python).
-The damping grows as the normalised weighted manipulability w = Π σᵢ / σ̄ᵏ falls below w₀:
-λ² = λ_min² + λ_max² (1 − w/w₀)². Joints that would cross a limit are frozen at it and the step
-is re-solved without them, so the other joints compensate instead of the step being clipped
-blindly; the step is finally scaled to ``max_step`` (infinity norm).
+The damping grows as the normalised weighted manipulability w = Π σᵢ / σ̄ᵏ falls below w₀ and
+fades as the error vanishes: λ² = λ_min² + λ_max² (1 − w/w₀)² · min(1, ‖e_w‖/e_ref). A joint that would cross a limit moves to it and the other joints re-solve for the rest of the
+error, instead of the step being clipped blindly; the step is finally scaled to ``max_step``
+(infinity norm).
 """
 
 from __future__ import annotations
@@ -47,7 +47,10 @@ def damped_solve(Jw: FloatArray, ew: FloatArray, config: IKConfig = DEFAULT_CONF
     w = float(c.diagonal().prod()) / mean_eig ** (k / 2) if info == 0 and mean_eig > 0 else 0.0
     w0 = config.manipulability_threshold
     if w < w0:
-        lam2 = lam2 + config.damping_max**2 * (1.0 - w / w0) ** 2
+        fade = 1.0
+        if config.damping_error_scale > 0:
+            fade = min(1.0, float(ew @ ew) / config.damping_error_scale**2)
+        lam2 = lam2 + config.damping_max**2 * (1.0 - w / w0) ** 2 * fade
         A = G.copy()
         A.flat[:: k + 1] += max(lam2, 1e-12)
         c, x, info = lapack.dposv(A, rhs, lower=1)
@@ -74,14 +77,21 @@ def limited_step(
     ew: FloatArray,
     config: IKConfig,
 ) -> FloatArray:
-    """New arm joints: ``q_arm + dq`` with limit-crossing joints frozen and the step re-solved."""
+    """New arm joints from the step ``dq``, clamped to the limits the way that keeps the task.
+
+    A joint that would cross a limit moves *to* it; its motion is taken out of the error and
+    the remaining joints re-solve for the rest (clamping loop after Baerlocher & Boulic), so
+    the others compensate instead of the whole step being clipped blindly. Then the step is
+    scaled to ``max_step`` (infinity norm) and ``gain``.
+    """
     new = q_arm + dq
     out = (new < lower) | (new > upper)
     if out.any():
+        dq_out = np.minimum(np.maximum(new, lower), upper)[out] - q_arm[out]
         J2 = Jw.copy()
         J2[:, out] = 0.0
-        dq = damped_solve(J2, ew, config)
-        dq[out] = 0.0
+        dq = damped_solve(J2, ew - Jw[:, out] @ dq_out, config)
+        dq[out] = dq_out
     peak = max(dq.max(), -dq.min())
     if peak > config.max_step:
         dq = dq * (config.max_step / peak)

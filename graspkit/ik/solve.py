@@ -25,13 +25,15 @@ from graspkit.transforms import log_so3
 from graspkit.typed import FloatArray
 
 METHODS = ("dls", "qp")
+#: below this many unfinished targets the batch solve finishes them one by one
+_SMALL_BATCH = 12
 
 # one seed table per (robot, arm), built on first use and dropped with the robot
 _SEEDS: weakref.WeakKeyDictionary[Any, dict[str, SeedTable]] = weakref.WeakKeyDictionary()
 
 
 def seed_table(robot: Any, arm: str) -> SeedTable:
-    """The cached :class:`SeedTable` of ``robot``'s arm ``arm`` (4096 configurations, seed 0)."""
+    """The cached :class:`SeedTable` of ``robot``'s arm ``arm`` (16384 configurations, seed 0)."""
     tables = _SEEDS.setdefault(robot, {})
     if arm not in tables:
         tables[arm] = SeedTable(robot, arm)
@@ -66,7 +68,7 @@ def solve_ik(
     task: IKTask | None = None,
     *,
     config: IKConfig | None = None,
-    restarts: int = 8,
+    restarts: int = 16,
     rng: np.random.Generator | int | None = 0,
     scene: Any = None,
     T_body_object: Any = None,
@@ -127,6 +129,24 @@ def solve_ik(
         raise ConfigError("restarts", "no attempt ran")
     return IKResult(np.array(best.q), best.converged, total, best.position_error,
                     best.orientation_error, best.reason)
+
+
+def _attempts(
+    robot: Any, arm: str, task: IKTask, starts: list[FloatArray], config: IKConfig, max_iters: int
+) -> IKResult:
+    """DLS from each start in turn until one converges; the best result and all iterations."""
+    best: IKResult | None = None
+    total = 0
+    for q in starts:
+        r = _iterate(robot, arm, q, task, config, "dls", max_iters, None, None)
+        total += r.iterations
+        if best is None or _score(r, config) < _score(best, config):
+            best = r
+        if r.converged:
+            break
+    if best is None:
+        raise ConfigError("starts", "no start configuration")
+    return IKResult(np.array(best.q), best.converged, total, best.position_error, best.orientation_error, best.reason)
 
 
 def _score(r: IKResult, config: IKConfig) -> float:
@@ -231,7 +251,10 @@ def _batch_damped_solve(Jw: FloatArray, ew: FloatArray, config: IKConfig) -> Flo
             w = np.prod(np.diagonal(L, axis1=1, axis2=2), axis=1) / np.maximum(mean_eig, 1e-300) ** (k / 2)
         w = np.where(mean_eig > 0, w, 0.0)
         low = w < w0
-        lam2 = lam2 + np.where(low, config.damping_max**2 * (1.0 - w / w0) ** 2, 0.0)
+        fade = np.ones(N)
+        if config.damping_error_scale > 0:
+            fade = np.minimum(1.0, np.einsum("ni,ni->n", ew, ew) / config.damping_error_scale**2)
+        lam2 = lam2 + np.where(low, config.damping_max**2 * (1.0 - w / w0) ** 2 * fade, 0.0)
     x = np.linalg.solve(G + (lam2[:, None, None] + 1e-12) * eye, rhs[..., None])[..., 0]
     return np.einsum("nij,nj->ni", JwT, x) if rows else x
 
@@ -244,11 +267,14 @@ def _batch_step(
     out = ((q_arm + dq) < lower) | ((q_arm + dq) > upper)
     hit = np.flatnonzero(out.any(axis=1))
     if hit.size:
-        # joints that would cross a limit stop; the others re-solve without them
-        J2 = Jw[hit] * (~out[hit])[:, None, :]
-        dq2 = _batch_damped_solve(J2, ew[hit], config)
-        dq2[out[hit]] = 0.0
-        dq[hit] = dq2
+        # joints that would cross a limit move to it; the others re-solve for the rest
+        oh = out[hit]
+        to_limit = np.clip(q_arm[hit] + dq[hit], lower, upper) - q_arm[hit]
+        dq_out = np.where(oh, to_limit, 0.0)
+        e2 = ew[hit] - np.einsum("nij,nj->ni", Jw[hit], dq_out)
+        J2 = Jw[hit] * (~oh)[:, None, :]
+        dq2 = _batch_damped_solve(J2, e2, config)
+        dq[hit] = np.where(oh, dq_out, dq2)
     peak = np.abs(dq).max(axis=1)
     scale = np.where(peak > config.max_step, config.max_step / np.maximum(peak, 1e-300), 1.0)
     new = q_arm + (config.gain * scale)[:, None] * dq
@@ -266,7 +292,7 @@ def solve_ik_batch(
     task: IKTask | None = None,
     *,
     config: IKConfig | None = None,
-    restarts: int = 8,
+    restarts: int = 16,
     rng: np.random.Generator | int | None = 0,
     chain: SerialChain | None = None,
     seeds: SeedTable | None = None,
@@ -351,6 +377,21 @@ def solve_ik_batch(
     tp, tr = config.tol_position, config.tol_orientation
     lo_r, hi_r = np.maximum(lower, -np.pi), np.minimum(upper, np.pi)
     while active.size:
+        if active.size <= _SMALL_BATCH and N > _SMALL_BATCH:
+            # the last few hard targets: a per-target loop beats the fixed cost of array calls
+            for i in active:
+                starts = [Q[i].copy()]
+                for s in near[i, used[i]:]:
+                    qs = Q[i].copy()
+                    qs[idx] = table.q_arm[s]
+                    starts.append(qs)
+                r = _attempts(robot, arm, btask.template.with_target(T_targets[i]), starts, config, max_iters)
+                iterations[i] += r.iterations
+                used[i] += len(starts) - 1
+                converged[i] = r.converged
+                Q[i] = best_q[i] = r.q
+                pe_all[i], re_all[i] = r.position_error, r.orientation_error
+            break
         T, J = chain.forward(Q[active])
         e, Jt, pe, re = btask.residual(T, J, active)  # type: ignore[arg-type]
         pe_all[active], re_all[active] = pe, re
