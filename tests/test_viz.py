@@ -80,6 +80,13 @@ def test_gripper_mesh_puts_the_finger_pads_at_half_the_aperture() -> None:
     assert v[:16, 2].max() == pytest.approx(g.tcp_offset)  # fingertips at +tcp_offset
 
 
+def test_octahedra_have_their_vertices_at_the_radius_and_face_outward() -> None:
+    centres = np.array([[0.0, 0.0, 0.0], [0.1, -0.2, 0.3]])
+    v, f = geometry.octahedra(centres, 0.01)
+    assert np.allclose(np.linalg.norm(v.reshape(2, 6, 3) - centres[:, None], axis=2), 0.01)
+    assert signed_volume(v[:6], f[:8]) == pytest.approx(4 / 3 * 0.01**3)  # regular octahedron
+
+
 def test_cone_rim_lies_at_the_friction_angle_from_the_axis() -> None:
     rng = np.random.default_rng(0)
     apex = rng.normal(size=(5, 3))

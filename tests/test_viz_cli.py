@@ -58,8 +58,9 @@ def test_contact_colours_follow_the_best_quality_of_each_pair(tmp_path) -> None:
     attrs = cmd["object"]["geometries"][0]["data"]["attributes"]
     colours = np.frombuffer(attrs["color"]["array"].data, dtype=np.float32).reshape(-1, 3)
     points = np.frombuffer(attrs["position"]["array"].data, dtype=np.float32).reshape(-1, 3)
-    assert np.allclose(points, db.pairs.points.reshape(-1, 3), atol=1e-6)
-    assert np.allclose(colours, np.repeat(geometry.quality_colors(best), 2, axis=0), atol=1e-6)
+    # six octahedron vertices per contact, centred on it, two contacts per pair
+    assert np.allclose(points.reshape(-1, 6, 3).mean(1), db.pairs.points.reshape(-1, 3), atol=1e-6)
+    assert np.allclose(colours, np.repeat(geometry.quality_colors(best), 12, axis=0), atol=1e-6)
 
 
 def test_robot_view_places_the_object_at_the_body_frame_pose(tmp_path) -> None:

@@ -50,6 +50,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--camera", nargs=6, type=float, default=None,
                    metavar=("EX", "EY", "EZ", "TX", "TY", "TZ"),
                    help="camera position and target in the world frame [m] (default: frame the scene)")
+    p.add_argument("--opacity", type=float, default=1.0,
+                   help="object opacity, below 1 to see the contacts behind it (default 1)")
     p.add_argument("--background", choices=("white", "meshcat"), default="white",
                    help="plain white or meshcat's gradient with grid (default white)")
     p.add_argument("--no-open", action="store_true", help="do not open a browser on the live server")
@@ -92,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
         info = views.draw_database(
             scene, db, T_world_object, top=args.top, metric=args.metric, contacts=not args.no_contacts,
             normals=args.normals, cones=args.cones, rays=args.rays, approach_distance=args.approach,
+            opacity=args.opacity,
         )  # fmt: skip
         mesh = info["mesh"]
         print(f"{mesh.name}: {info['pairs']} contact pairs, {len(info['ranked'])} grippers"
@@ -106,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         if args.camera is not None:
             scene.set_camera(args.camera[:3], args.camera[3:])
         else:
-            views.frame_points(scene, focus, aspect=args.size[0] / args.size[1], margin=0.9)
+            views.frame_points(scene, focus, aspect=args.size[0] / args.size[1])
         if live:
             return _serve(scene, args.no_open)
         return _write(scene, args, mesh.name)

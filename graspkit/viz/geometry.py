@@ -90,6 +90,30 @@ def box_mesh(extents: ArrayLike, centres: ArrayLike) -> tuple[FloatArray, IntArr
     return vertices.reshape(-1, 3), faces.reshape(-1, 3)
 
 
+_OCTA_VERTICES = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float)
+_OCTA_FACES = np.array(
+    [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]], dtype=np.int64
+)
+
+
+def octahedra(centres: ArrayLike, radius: float) -> tuple[FloatArray, IntArray]:
+    """Small octahedra (contact markers that keep their size in metres) merged into one mesh.
+
+    Args:
+        centres: (m, 3) marker centres [m].
+        radius: centre-to-vertex distance [m].
+
+    Returns:
+        ``vertices (6m, 3)``, six per marker in order, and outward-wound ``faces (8m, 3)``.
+    """
+    c = np.asarray(centres, dtype=float).reshape(-1, 3)
+    if not radius > 0:
+        raise ConfigError("radius", f"must be positive, got {radius}")
+    vertices = c[:, None] + radius * _OCTA_VERTICES[None]
+    faces = _OCTA_FACES[None] + 6 * np.arange(len(c))[:, None, None]
+    return vertices.reshape(-1, 3), faces.reshape(-1, 3)
+
+
 def gripper_mesh(gripper: Gripper, aperture: float) -> tuple[FloatArray, IntArray]:
     """The fingers and palm of ``gripper`` open at ``aperture`` [m], in its TCP frame.
 
@@ -209,6 +233,7 @@ __all__ = [
     "cone_mesh",
     "gripper_mesh",
     "line_segments",
+    "octahedra",
     "orthonormal_basis",
     "quality_colors",
     "rgb_to_hex",

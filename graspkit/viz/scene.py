@@ -277,7 +277,7 @@ class Scene:
             points: (n, 2, 3) contact points of each pair [m].
             normals: (n, 2, 3) outward normals, drawn as short segments; ``None`` to skip.
             quality: (n,) quality per pair (red worst → green best, grey NaN); ``None``: one colour.
-            point_size: point size [m].
+            point_size: marker size (octahedron diameter) [m].
             normal_length: length of the normal segments [m].
             pairs: join the two contacts of each pair with a segment.
         """
@@ -296,9 +296,11 @@ class Scene:
             rgb = geo.quality_colors(q)
         flat = p.reshape(-1, 3)
         colors = np.repeat(rgb, 2, axis=0)
+        # octahedra rather than GL points: they keep their size in metres and are lit like solids
+        v, f = geo.octahedra(flat, point_size / 2)
         self.vis["object/contacts/points"].set_object(
-            mg.PointsGeometry(flat.T.astype(np.float32), colors.T.astype(np.float32)),
-            mg.PointsMaterial(size=point_size),
+            mg.TriangularMeshGeometry(v, f, color=np.repeat(colors, 6, axis=0)),
+            mg.MeshLambertMaterial(vertexColors=True),
         )
         if pairs:
             self._lines("object/contacts/pairs", flat, None, colors=colors)

@@ -53,6 +53,7 @@ def draw_database(
     cones: bool = False,
     rays: bool = False,
     approach_distance: float | None = None,
+    opacity: float = 1.0,
 ) -> dict[str, Any]:
     """Draw a database's object, contacts (coloured by their best quality) and top-k grippers.
 
@@ -67,6 +68,7 @@ def draw_database(
         cones: friction cones (μ of the database) at the contacts of the top-k candidates.
         rays: the ray grid the contacts were generated from.
         approach_distance: draw the top-k approaching poses backed off by this much [m].
+        opacity: object opacity (below 1 shows the contacts behind the surface).
 
     Returns:
         ``{"mesh", "gripper", "ranked" (top-k candidate rows), "pairs", "rays"}`` counts and rows.
@@ -75,11 +77,15 @@ def draw_database(
         raise ConfigError("top", f"must be >= 0, got {top}")
     mesh = db.mesh()
     gripper = database_gripper(db)
-    scene.add_object(mesh, T_world_object)
+    scene.add_object(mesh, T_world_object, opacity=opacity)
+    size = float(np.max(mesh.extents))
     out: dict[str, Any] = {"mesh": mesh, "gripper": gripper, "pairs": 0, "rays": 0}
     if contacts and db.n_pairs:
         pairs = db.pairs
-        scene.add_contacts(pairs.points, pairs.normals if normals else None, pair_quality(db, metric))
+        scene.add_contacts(
+            pairs.points, pairs.normals if normals else None, pair_quality(db, metric),
+            point_size=float(np.clip(0.045 * size, 0.001, 0.006)), normal_length=0.12 * size,
+        )  # fmt: skip
         out["pairs"] = db.n_pairs
     ranked = db.ranking(metric)[:top]
     out["ranked"] = ranked
@@ -91,7 +97,7 @@ def draw_database(
         if cones:
             points = db.columns["candidates/points"][ranked].reshape(-1, 3)
             outward = db.columns["candidates/normals"][ranked].reshape(-1, 3)
-            scene.add_friction_cones(points, outward, float(db.meta["mu"]), height=0.15 * float(np.max(mesh.extents)))
+            scene.add_friction_cones(points, outward, float(db.meta["mu"]), height=0.15 * size)
         if approach_distance is not None:
             scene.add_approach_poses(gripper, T, approach_distance, width)
     if rays:
@@ -183,7 +189,7 @@ def draw_reach(scene: Scene, robot: Robot, samples: int = 3000, *, seed: int = 0
 
 
 def frame_points(scene: Scene, points: ArrayLike, *, direction: ArrayLike = (1.0, 0.8, 0.6),
-                 aspect: float = 4 / 3, margin: float = 1.1) -> tuple[FloatArray, FloatArray]:
+                 aspect: float = 4 / 3, margin: float = 1.2) -> tuple[FloatArray, FloatArray]:
     """Aim the camera so that every point is in view, looking along ``-direction``.
 
     The points' bounding sphere must fit in the narrower field of view of meshcat's camera.
