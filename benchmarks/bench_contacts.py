@@ -1,0 +1,92 @@
+"""Contact generation and grasp candidates on the crawler mock-up, against the paper and trimesh.
+
+Prints, for each grid resolution, the median (and best) time of ``generate_contacts`` (and of its stages),
+rays per second, pairs, and the ratio to the paper's 0.407 s (laptop, 15 mm grid). As a reference
+measured in the same run (figures on a loaded machine drift by +-50 %, ratios much less), the cast
+stage is also timed through trimesh's own Embree multi-hit intersector with a lexsort pairing
+order. Everything runs on one core.
+
+    .venv/bin/python benchmarks/bench_contacts.py            # 15 mm and 1 mm, candidates at 15 and 5 mm
+    .venv/bin/python benchmarks/bench_contacts.py --full     # also candidates at 1 mm (~30 s)
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from graspkit.candidates import generate_candidates
+from graspkit.contacts import cast_rays, generate_contacts, pair_folds, ray_directions, ray_grid
+from graspkit.gripper import load_gripper
+from graspkit.mesh import load_mesh
+
+PAPER_SECONDS = 0.407  # Ramon-Soria et al. 2020, Table 3, contact-point generation, laptop
+
+
+def timings(f: Callable[[], object], repeat: int) -> tuple[float, float]:
+    """Median and best wall time [s] of ``repeat`` calls after one warm-up call."""
+    f()
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        f()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times)), float(np.min(times))
+
+
+def median_time(f: Callable[[], object], repeat: int) -> float:
+    """Median wall time [s] of ``repeat`` calls after one warm-up call."""
+    return timings(f, repeat)[0]
+
+
+def trimesh_cast(mesh, origins, dirs) -> None:
+    """Reference: trimesh's Embree intersector, multi-hit, then sorted by ray and distance."""
+    loc, ray, _ = mesh.trimesh.ray.intersects_location(origins, dirs, multiple_hits=True)
+    t = np.einsum("ij,ij->i", loc - origins[ray], dirs[ray])
+    np.lexsort((t, ray))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--object", default="crawler")
+    ap.add_argument("--full", action="store_true", help="also time candidates at 1 mm")
+    args = ap.parse_args()
+    mesh = load_mesh(args.object)
+    gripper = load_gripper("strong")
+    print(f"{mesh.name}: {mesh.n_faces} faces, box {np.round(mesh.extents, 3)} m; one core")
+    d = ray_directions()
+    print(f"{'res [mm]':>8} {'rays':>7} {'pairs':>7} {'seconds':>9} {'best s':>9} {'rays/s':>10} "
+          f"{'grid ms':>8} {'cast ms':>8} {'pair ms':>8} {'trimesh cast ms':>16} {'vs trimesh':>10} "
+          f"{'vs paper':>9}")
+    for res, repeat in ((0.015, 50), (0.005, 15), (0.001, 7)):
+        pairs = generate_contacts(mesh, res)
+        total, best = timings(lambda r=res: generate_contacts(mesh, r), repeat)
+        o, dirs = ray_grid(mesh, res, d)
+        hits = cast_rays(mesh, o, dirs)
+        t_grid = median_time(lambda r=res: ray_grid(mesh, r, d), repeat)
+        t_cast = median_time(lambda: cast_rays(mesh, o, dirs), repeat)
+        t_pair = median_time(lambda r=res: pair_folds(mesh, hits, dirs, resolution=r), repeat)
+        t_ref = median_time(lambda: trimesh_cast(mesh, o, dirs), max(3, repeat // 3))
+        print(f"{res * 1e3:8.0f} {pairs.stats.rays:7d} {len(pairs):7d} {total:9.5f} {best:9.5f} "
+              f"{pairs.stats.rays / total:10.3g} {t_grid * 1e3:8.2f} {t_cast * 1e3:8.2f} "
+              f"{t_pair * 1e3:8.2f} {t_ref * 1e3:16.2f} {t_ref / t_cast:9.1f}x "
+              f"{PAPER_SECONDS / total:8.0f}x")
+    print("\ncandidates (strong gripper, mu 0.5, 8 rolls, clearance 5 mm, probe spacing 5 mm)")
+    print(f"{'res [mm]':>8} {'pairs':>7} {'in cone':>8} {'poses':>8} {'free':>6} {'seconds':>8} "
+          f"{'us/pose':>8}")
+    for res in (0.015, 0.005) + ((0.001,) if args.full else ()):
+        pairs = generate_contacts(mesh, res)
+        t = time.perf_counter()
+        cands = generate_candidates(mesh, pairs, gripper)
+        dt = time.perf_counter() - t
+        s = cands.stats
+        print(f"{res * 1e3:8.0f} {s.pairs_in:7d} {s.pairs_in_cone:8d} {s.poses:8d} "
+              f"{s.collision_free:6d} {dt:8.3f} {dt / max(1, s.poses) * 1e6:8.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
