@@ -109,10 +109,13 @@ def bench_precompute(folder: Path, jobs: int) -> dict[str, float]:
     cmd = [sys.executable, "-m", "graspkit", "precompute", *objects, "--out", str(folder / f"j{jobs}"),
            "--jobs", str(jobs), "--json"]  # fmt: skip
     t = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t
+    if proc.returncode not in (0, 1):  # 1 = some object failed, still counted below
+        raise RuntimeError(f"precompute exited {proc.returncode}: {proc.stderr[-2000:]}")
     summary = json.loads(proc.stdout)
-    return {"objects": len(objects), "wall_s": wall, "objects_per_min": 60 * len(objects) / wall,
+    done = len(objects) - summary["failed"]
+    return {"objects": len(objects), "wall_s": wall, "objects_per_min": 60 * done / wall,
             "failed": summary["failed"]}  # fmt: skip
 
 
@@ -135,6 +138,7 @@ def main() -> int:
         print(f"  top(100)                 {1e3 * r['top_100_s']:8.1f} ms")
         print(f"  transformed(T)           {1e3 * r['transformed_s']:8.1f} ms")
         if not args.skip_precompute:
+            bench_precompute(folder, 1)  # warm-up: numba's on-disk JIT cache, imports
             one = bench_precompute(folder, 1)
             two = bench_precompute(folder, 2)
             for jobs, p in ((1, one), (2, two)):
