@@ -67,9 +67,10 @@ def main() -> int:
         o, dirs = ray_grid(mesh, res, d)
         hits = cast_rays(mesh, o, dirs)
         t_grid = median_time(lambda r=res: ray_grid(mesh, r, d), repeat)
-        t_cast = median_time(lambda: cast_rays(mesh, o, dirs), repeat)
-        t_pair = median_time(lambda r=res: pair_folds(mesh, hits, dirs, resolution=r), repeat)
-        t_ref = median_time(lambda: trimesh_cast(mesh, o, dirs), max(3, repeat // 3))
+        t_cast = median_time(lambda o=o, dirs=dirs: cast_rays(mesh, o, dirs), repeat)
+        t_pair = median_time(lambda r=res, h=hits, dirs=dirs: pair_folds(mesh, h, dirs, resolution=r),
+                             repeat)
+        t_ref = median_time(lambda o=o, dirs=dirs: trimesh_cast(mesh, o, dirs), max(3, repeat // 3))
         print(f"{res * 1e3:8.0f} {pairs.stats.rays:7d} {len(pairs):7d} {total:9.5f} {best:9.5f} "
               f"{pairs.stats.rays / total:10.3g} {t_grid * 1e3:8.2f} {t_cast * 1e3:8.2f} "
               f"{t_pair * 1e3:8.2f} {t_ref * 1e3:16.2f} {t_ref / t_cast:9.1f}x "

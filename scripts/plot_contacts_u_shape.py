@@ -10,11 +10,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from graspkit.contacts import generate_contacts  # noqa: E402
-from graspkit.mesh import load_mesh  # noqa: E402
+from graspkit.contacts import generate_contacts
+from graspkit.mesh import load_mesh
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "img" / "contacts_u_shape.png"
 
@@ -53,7 +53,7 @@ def main() -> int:
     z = zs[np.argmin(np.abs(zs - 0.05))]
     one = sel.subset(np.isclose(sel.points[:, 0, 2], z))
     colours = {(0, 0): "tab:green", (1, 1): "tab:orange", (0, 1): "tab:purple"}
-    for i, (k, m) in enumerate(sorted(map(tuple, one.folds), key=lambda f: (f[1] - f[0], f[0]))):
+    for k, m in sorted(map(tuple, one.folds), key=lambda f: (f[1] - f[0], f[0])):
         j = int(np.flatnonzero((one.folds[:, 0] == k) & (one.folds[:, 1] == m))[0])
         p = one.points[j] * 1e3
         y = 92.0 if (k, m) == (0, 1) else p[0, 2] + 6
