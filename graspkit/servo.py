@@ -1,0 +1,533 @@
+"""Position-based visual servoing of both arms toward a planned dual grasp (paper §4.2).
+
+:func:`servo_step` is pure: it takes the servo's state (measured joints, the last command, the
+phase), the grasp to execute, the latest object-pose estimate and the settings, and returns one
+joint command for both arms and the grippers plus the next state. The caller owns the loop
+(simulator, examples, a robot driver) and its rate: every limit is expressed per second and
+scaled by ``ServoConfig.dt``, so the same settings run at 30 Hz or 1 kHz.
+
+Phases (``Phase``): ``approach`` (to the approaching pose, backed off along the approach axis,
+speed limited) → ``close_in`` (to the grasp pose) → ``close`` (gripper closing while the arms keep
+tracking) → ``hold``. ``home`` (the mission's watchdog: estimates stopped) and ``stop``
+(emergency stop: the command freezes at the measured joints on the same tick) override them.
+
+The target follows the estimate every tick: ``T_body_tcp* = T_body_object_estimate @
+T_object_tcp`` for each arm. The command is integrated from the previous command (a smooth
+reference the lagging arm follows) leashed to the measured joints; the IK step is the QP of
+:func:`graspkit.ik.qp_step` (joint position and velocity bounds, collision velocity dampers when a
+scene is given, both arms in one QP) or the DLS step of :func:`graspkit.ik.dls_step` (position
+limits and a per-tick step bound; with a scene, a step into collision is refused).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from graspkit.errors import ConfigError
+from graspkit.ik import IKConfig, IKTask, default_task, dls_step, qp_step, task_residual
+from graspkit.planner import GraspPlan, PlannedGrasp
+from graspkit.robot import Robot
+from graspkit.transforms import invert, make_transform
+from graspkit.typed import BoolArray, FloatArray, Transform
+
+BACKENDS = ("qp", "dls")
+
+
+class Phase(str, Enum):
+    """Phases of the servo (paper §4.2: approaching pose, close in, grasp)."""
+
+    APPROACH = "approach"
+    CLOSE_IN = "close_in"
+    CLOSE = "close"
+    HOLD = "hold"
+    HOME = "home"
+    STOP = "stop"
+
+
+_TRACKING = (Phase.APPROACH, Phase.CLOSE_IN)
+
+
+def _readonly(a: Any) -> FloatArray:
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class GraspTarget:
+    """What the servo needs of a planned dual grasp: object-frame TCP poses and widths.
+
+    Attributes:
+        key: identity of the grasp (:attr:`PlannedGrasp.key`), compared across re-plans.
+        arms: arm names, in the order of the arrays.
+        T_object_tcp: (n_arms, 4, 4) TCP pose of each arm's grasp in the object frame.
+        width: (n_arms,) contact distance of each arm's grasp [m].
+        approach_distance: back-off of the approaching pose along the TCP z axis [m].
+    """
+
+    key: tuple[Any, ...]
+    arms: tuple[str, ...]
+    T_object_tcp: Transform
+    width: FloatArray
+    approach_distance: float = 0.05
+
+    def __post_init__(self) -> None:
+        T = _readonly(self.T_object_tcp)
+        w = _readonly(self.width)
+        n = len(self.arms)
+        if n == 0 or T.shape != (n, 4, 4) or w.shape != (n,):
+            raise ConfigError(
+                "GraspTarget", f"expected ({n}, 4, 4) poses and ({n},) widths, got {T.shape}, {w.shape}"
+            )
+        if not (np.isfinite(self.approach_distance) and self.approach_distance >= 0):
+            raise ConfigError("GraspTarget.approach_distance", f"must be >= 0 [m], got {self.approach_distance}")
+        object.__setattr__(self, "T_object_tcp", T)
+        object.__setattr__(self, "width", w)
+        object.__setattr__(self, "key", tuple(self.key))
+
+    @classmethod
+    def from_planned(
+        cls, grasp: PlannedGrasp, T_body_object: Transform, approach_distance: float = 0.05
+    ) -> GraspTarget:
+        """The target of ``grasp``, planned with the object at ``T_body_object``."""
+        T_object_body = invert(np.asarray(T_body_object, dtype=float))
+        arms = tuple(grasp.arms)
+        return cls(
+            key=grasp.key,
+            arms=arms,
+            T_object_tcp=np.stack([T_object_body @ grasp.arms[a].T_body_tcp for a in arms]),
+            width=np.array([grasp.arms[a].width for a in arms]),
+            approach_distance=approach_distance,
+        )
+
+    @classmethod
+    def from_plan(cls, plan: GraspPlan, grasp: PlannedGrasp | None = None) -> GraspTarget:
+        """The target of ``grasp`` (default the plan's best) of ``plan``.
+
+        Raises:
+            ConfigError: the plan is empty (its ``why_empty`` is in the message).
+        """
+        grasp = plan.best if grasp is None else grasp
+        if grasp is None:
+            raise ConfigError("plan", f"the plan has no grasp ({plan.why_empty})")
+        return cls.from_planned(grasp, plan.T_body_object, plan.config.approach_distance)
+
+    def T_body_tcp(self, T_body_object: Transform, *, approach: bool = False) -> Transform:
+        """(n_arms, 4, 4) grasp (or approaching) TCP poses for the object at ``T_body_object``."""
+        T = np.asarray(T_body_object, dtype=float) @ self.T_object_tcp
+        if approach:
+            T = T @ make_transform(translation=[0.0, 0.0, -self.approach_distance])
+        return T
+
+
+def as_target(plan_or_grasp: GraspPlan | GraspTarget) -> GraspTarget:
+    """A :class:`GraspTarget` from a target (itself) or a plan (its best grasp)."""
+    if isinstance(plan_or_grasp, GraspTarget):
+        return plan_or_grasp
+    if isinstance(plan_or_grasp, GraspPlan):
+        return GraspTarget.from_plan(plan_or_grasp)
+    raise ConfigError(
+        "plan_or_grasp", f"expected a GraspPlan or a GraspTarget, got {type(plan_or_grasp).__name__}"
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class ServoConfig:
+    """Settings of :func:`servo_step` (units in brackets; rates are per second).
+
+    Attributes:
+        dt: period of one servo tick [s] (30 Hz … 1 kHz).
+        backend: ``qp`` (constrained, both arms in one QP) or ``dls``.
+        velocity_scale: fraction of the URDF joint velocity limits the command may use; below 1
+            it leaves room for the arm's own lag overshoot (a first-order lag following a
+            rate-limited command peaks at ``(dt/τ)/(1 − e^{−dt/τ})`` times the command rate).
+        approach_speed: TCP speed bound toward the approaching pose [m/s].
+        close_in_speed: TCP speed bound from the approaching pose to the grasp [m/s].
+        approach_tolerance: position error at the approaching pose that starts closing in [m].
+        grasp_tolerance: position error at the grasp that starts closing the gripper [m].
+        axis_tolerance: closing/approach axis (or orientation) error allowed at both [rad].
+        gripper_time: time the gripper needs to close [s] (when its closure is not measured).
+        open_margin: aperture beyond the grasp width while approaching [m].
+        squeeze: the closed aperture command is ``width − squeeze`` [m] (the fingers press).
+        max_lead: largest distance of the command from the measured joints [rad].
+        position_weights: IK weights of the position rows (target x, y, z).
+        orientation_weights: IK weights of the rotation rows.
+        ik: IK settings (damping, solver, collision dampers); ``dt`` and the step bounds are
+            overridden from this config.
+    """
+
+    dt: float = 1.0 / 30.0
+    backend: str = "qp"
+    velocity_scale: float = 0.6
+    approach_speed: float = 0.3
+    close_in_speed: float = 0.15
+    approach_tolerance: float = 0.015
+    grasp_tolerance: float = 0.006
+    axis_tolerance: float = 0.15
+    gripper_time: float = 0.3
+    open_margin: float = 0.02
+    squeeze: float = 0.004
+    max_lead: float = 0.25
+    position_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    orientation_weights: tuple[float, float, float] = (0.02, 0.02, 0.02)
+    ik: IKConfig = field(default_factory=IKConfig)
+    _ik: IKConfig = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ConfigError("ServoConfig.backend", f"expected one of {BACKENDS}, got {self.backend!r}")
+        positive = (
+            "dt", "velocity_scale", "approach_speed", "close_in_speed", "approach_tolerance",
+            "grasp_tolerance", "axis_tolerance", "max_lead",
+        )  # fmt: skip
+        for name in positive:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"ServoConfig.{name}", f"must be a positive finite number, got {value}")
+        for name in ("gripper_time", "open_margin", "squeeze"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ConfigError(f"ServoConfig.{name}", f"must be >= 0, got {value}")
+        if self.velocity_scale > 1:
+            raise ConfigError("ServoConfig.velocity_scale", f"must be in (0, 1], got {self.velocity_scale}")
+        if self.dt > 0.1:
+            raise ConfigError("ServoConfig.dt", f"a servo tick of {self.dt} s is slower than 10 Hz")
+        # derived once: the IK settings of one tick (the loop must not rebuild them); the
+        # tolerances sit far below one tick's speed-limited step (0.3 mm at 1 kHz), else a
+        # fast loop would call its small per-tick targets converged and never move
+        ik = replace(self.ik, dt=self.dt, velocity_scale=self.velocity_scale, gain=1.0,
+                     tol_position=1e-6, tol_orientation=1e-5)  # fmt: skip
+        object.__setattr__(self, "_ik", ik)
+
+    @property
+    def rate(self) -> float:
+        """Tick rate [Hz]."""
+        return 1.0 / self.dt
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ServoState:
+    """What the servo carries from one tick to the next.
+
+    Attributes:
+        t: time of the tick [s].
+        q: (nq,) measured joints (set by the loop each tick with :meth:`sensed`).
+        q_cmd: (nq,) the last command (the reference the arms follow).
+        phase: current :class:`Phase`.
+        phase_since: time the phase began [s].
+        target: the grasp being executed (None before the first), committed once the gripper
+            closes.
+        closure: (n_arms,) measured gripper closure in [0, 1], or None (then ``gripper_time``).
+        ticks: servo ticks taken.
+    """
+
+    t: float
+    q: FloatArray
+    q_cmd: FloatArray
+    phase: Phase = Phase.APPROACH
+    phase_since: float = 0.0
+    target: GraspTarget | None = None
+    closure: FloatArray | None = None
+    ticks: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q", _readonly(self.q))
+        object.__setattr__(self, "q_cmd", _readonly(self.q_cmd))
+        object.__setattr__(self, "phase", Phase(self.phase))
+        if self.closure is not None:
+            object.__setattr__(self, "closure", _readonly(self.closure))
+
+    @classmethod
+    def initial(cls, robot: Robot, q: Any | None = None, t: float = 0.0) -> ServoState:
+        """A state at rest at ``q`` (default ``robot.home``), about to approach."""
+        q = robot.home if q is None else robot.check_q(q)
+        return cls(t=float(t), q=q, q_cmd=q, phase=Phase.APPROACH, phase_since=float(t))
+
+    @property
+    def key(self) -> tuple[Any, ...] | None:
+        """Key of the grasp being executed, or None."""
+        return None if self.target is None else self.target.key
+
+    def sensed(self, q: Any, closure: Any | None = None, t: float | None = None) -> ServoState:
+        """This state with the joints (and gripper closure) measured at the start of a tick."""
+        return replace(
+            self,
+            q=np.asarray(q, dtype=float),
+            closure=None if closure is None else np.asarray(closure, dtype=float),
+            t=self.t if t is None else float(t),
+        )
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ServoCommand:
+    """One tick's command for both arms and grippers.
+
+    Attributes:
+        q_cmd: (nq,) joint targets (arm joints and finger joints at ``aperture``).
+        dq: (nq,) commanded joint velocity ``(q_cmd − previous q_cmd) / dt`` [rad/s].
+        aperture: (n_arms,) finger aperture commanded [m].
+        gripper_close: (n_arms,) whether each gripper is told to close.
+        phase: the phase this command belongs to.
+        key: key of the grasp it servos to (None when there is none).
+        position_error: (n_arms,) distance of the measured TCP from this phase's target [m]
+            (NaN without a target).
+        axis_error: (n_arms,) task orientation error of the measured TCP [rad].
+        ik_reason: the IK step's ``reason`` (``step``, ``converged``, ``infeasible``, ``hold``,
+            ``collision``).
+    """
+
+    q_cmd: FloatArray
+    dq: FloatArray
+    aperture: FloatArray
+    gripper_close: BoolArray
+    phase: Phase
+    key: tuple[Any, ...] | None
+    position_error: FloatArray
+    axis_error: FloatArray
+    ik_reason: str
+
+    def __post_init__(self) -> None:
+        for name in ("q_cmd", "dq", "aperture", "position_error", "axis_error"):
+            object.__setattr__(self, name, _readonly(getattr(self, name)))
+        g = np.array(self.gripper_close, dtype=bool)
+        g.setflags(write=False)
+        object.__setattr__(self, "gripper_close", g)
+
+
+def _tasks(robot: Robot, arms: tuple[str, ...], T: Transform, config: ServoConfig) -> list[IKTask]:
+    return [
+        default_task(
+            T[k], robot.arm(a).dof,
+            position_weights=config.position_weights, orientation_weights=config.orientation_weights,
+        )
+        for k, a in enumerate(arms)
+    ]  # fmt: skip
+
+
+def _errors(robot: Robot, arms: tuple[str, ...], q: FloatArray, tasks: list[IKTask]) -> tuple[FloatArray, FloatArray]:
+    """Position and axis errors of the TCPs at ``q`` against ``tasks``."""
+    pe = np.empty(len(arms))
+    re = np.empty(len(arms))
+    for k, (arm, task) in enumerate(zip(arms, tasks)):
+        T, J = robot.tcp_pose_and_jacobian(arm, q)
+        _, _, pe[k], re[k] = task_residual(task, T, J)
+    return pe, re
+
+
+def _speed_limited(robot: Robot, arms: tuple[str, ...], q: FloatArray, tasks: list[IKTask], step: float) -> list[IKTask]:
+    """Tasks whose target positions are at most ``step`` [m] from the TCPs at ``q``."""
+    out = []
+    for arm, task in zip(arms, tasks):
+        p = robot.tcp_pose(arm, q)[:3, 3]
+        T = np.array(task.T_body_target)
+        d = T[:3, 3] - p
+        n = float(np.linalg.norm(d))
+        if n > step:
+            T[:3, 3] = p + d * (step / n)
+            task = task.with_target(T)
+        out.append(task)
+    return out
+
+
+def _apertures(robot: Robot, q: FloatArray, arms: tuple[str, ...], aperture: FloatArray) -> FloatArray:
+    for arm, a in zip(arms, aperture):
+        q = robot.set_aperture(q, arm, float(a))
+    return q
+
+
+def _ik(
+    robot: Robot,
+    arms: tuple[str, ...],
+    q_ref: FloatArray,
+    tasks: list[IKTask],
+    config: ServoConfig,
+    scene: Any,
+    T_body_object: Transform | None,
+) -> tuple[FloatArray, str]:
+    ik = config._ik
+    if config.backend == "qp":
+        r = qp_step(robot, arms, q_ref, tasks, ik, scene=scene, T_body_object=T_body_object, dt=config.dt)
+        return np.asarray(r.q), r.reason
+    # DLS: one arm at a time, the step bounded by the slowest joint's velocity budget
+    vmax = float(min(robot.velocity_limit[robot.arm_v_indices(a)].min() for a in arms))
+    ik = replace(ik, max_step=config.velocity_scale * vmax * config.dt)
+    q = q_ref
+    reason = "converged"
+    for arm, task in zip(arms, tasks):
+        r = dls_step(robot, arm, q, task, ik)
+        q = np.asarray(r.q)
+        if r.reason == "step":
+            reason = "step"
+    if scene is not None and scene.in_collision(q, T_body_object):
+        return q_ref, "collision"
+    return q, reason
+
+
+def _home_step(robot: Robot, arms: tuple[str, ...], q_ref: FloatArray, config: ServoConfig) -> FloatArray:
+    """Joint-space move toward ``robot.home`` at the velocity budget (arm joints only)."""
+    q = q_ref.copy()
+    for arm in arms:
+        qi = robot.arm_q_indices(arm)
+        vi = robot.arm_v_indices(arm)
+        budget = config.velocity_scale * robot.velocity_limit[vi] * config.dt
+        q[qi] = q_ref[qi] + np.clip(robot.home[qi] - q_ref[qi], -budget, budget)
+    return q
+
+
+def servo_step(
+    robot: Robot,
+    state: ServoState,
+    plan_or_grasp: GraspPlan | GraspTarget | None,
+    estimate: Transform | None,
+    config: ServoConfig,
+    *,
+    scene: Any = None,
+    home: bool = False,
+    stop: bool = False,
+) -> tuple[ServoCommand, ServoState]:
+    """One servo tick; pure.
+
+    Args:
+        robot: the robot (its arms are the grasp's arms).
+        state: the state after :meth:`ServoState.sensed` with this tick's measured joints.
+        plan_or_grasp: the grasp to execute (a :class:`GraspTarget`, e.g. the fallback monitor's
+            current one, or a :class:`GraspPlan`, whose best grasp is used). A different key
+            than the state's restarts the approach, unless the gripper is already closing.
+        estimate: latest ``T_body_object`` estimate (4, 4), or None (no estimate yet: hold).
+        config: servo settings.
+        scene: a :class:`~graspkit.collision.CollisionScene` for the collision constraints.
+        home: the mission asks for the arms at home (the estimate watchdog).
+        stop: emergency stop: the command freezes at the measured joints, this tick.
+
+    Returns:
+        ``(command, next_state)``; ``next_state.t`` is ``state.t + config.dt``.
+    """
+    q_meas = robot.check_q(state.q, "state.q")
+    q_prev = np.asarray(state.q_cmd)
+    t = state.t
+    target = state.target
+    if plan_or_grasp is not None and state.phase not in (Phase.CLOSE, Phase.HOLD):
+        target = as_target(plan_or_grasp)
+    arms = target.arms if target is not None else robot.arm_names
+    phase, since = state.phase, state.phase_since
+    # a new grasp restarts the approach; the gripper, once closing, commits to its grasp
+    if target is not None and state.target is not None and target.key != state.target.key and phase in _TRACKING:
+        phase, since = Phase.APPROACH, t
+
+    def _out(q_cmd: FloatArray, aperture: FloatArray, close: bool, pe: FloatArray, re: FloatArray, reason: str,
+             new_phase: Phase, new_since: float) -> tuple[ServoCommand, ServoState]:  # fmt: skip
+        cmd = ServoCommand(
+            q_cmd=q_cmd, dq=(q_cmd - q_prev) / config.dt, aperture=aperture,
+            gripper_close=np.full(len(arms), close), phase=new_phase,
+            key=None if target is None else target.key, position_error=pe, axis_error=re, ik_reason=reason,
+        )  # fmt: skip
+        nxt = replace(state, t=t + config.dt, q_cmd=q_cmd, phase=new_phase, phase_since=new_since,
+                      target=target, ticks=state.ticks + 1)  # fmt: skip
+        return cmd, nxt
+
+    nan = np.full(len(arms), np.nan)
+
+    if stop:
+        # the e-stop holds the arms where they are now: zero commanded motion from this tick
+        aperture = _current_aperture(robot, q_meas, arms)
+        return _out(q_meas.copy(), aperture, False, nan, nan, "stop", Phase.STOP,
+                    t if phase is not Phase.STOP else since)  # fmt: skip
+    if phase is Phase.STOP:  # released: start over from where the arms are
+        phase, since = Phase.APPROACH, t
+        q_prev = q_meas.copy()
+
+    # the reference the command integrates from: the last command, leashed to the measurement
+    q_ref = q_meas + np.clip(q_prev - q_meas, -config.max_lead, config.max_lead)
+
+    if home and phase is not Phase.HOLD:
+        q_cmd = _apertures(robot, _home_step(robot, arms, q_ref, config), arms,
+                           _current_aperture(robot, robot.home, arms))  # fmt: skip
+        return _out(q_cmd, _current_aperture(robot, q_cmd, arms), False, nan, nan, "home", Phase.HOME,
+                    t if phase is not Phase.HOME else since)  # fmt: skip
+    if phase is Phase.HOME:
+        phase, since = Phase.APPROACH, t
+
+    if target is None or estimate is None:
+        aperture = _current_aperture(robot, q_prev, arms)
+        return _out(q_ref, aperture, phase in (Phase.CLOSE, Phase.HOLD), nan, nan, "hold", phase, since)
+
+    estimate = np.asarray(estimate, dtype=float)
+    open_ap = np.asarray(target.width) + config.open_margin
+    closed_ap = np.maximum(np.asarray(target.width) - config.squeeze, 0.0)
+    T_grasp = target.T_body_tcp(estimate)
+    if phase is Phase.APPROACH:
+        T_goal = target.T_body_tcp(estimate, approach=True)
+        tasks = _tasks(robot, arms, T_goal, config)
+        pe, re = _errors(robot, arms, q_meas, tasks)
+        if np.all(pe <= config.approach_tolerance) and np.all(re <= config.axis_tolerance):
+            phase, since = Phase.CLOSE_IN, t
+        else:
+            return _track(robot, arms, q_ref, tasks, config, config.approach_speed, scene, estimate,
+                          open_ap, False, pe, re, phase, since, _out)  # fmt: skip
+    tasks = _tasks(robot, arms, T_grasp, config)
+    pe, re = _errors(robot, arms, q_meas, tasks)
+    if phase is Phase.CLOSE_IN:
+        if np.all(pe <= config.grasp_tolerance) and np.all(re <= config.axis_tolerance):
+            phase, since = Phase.CLOSE, t
+        else:
+            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, scene, None,
+                          open_ap, False, pe, re, phase, since, _out)  # fmt: skip
+    if phase is Phase.CLOSE:
+        closed = (
+            bool(np.all(state.closure >= 1.0)) if state.closure is not None
+            else t - since >= config.gripper_time - 1e-9
+        )  # fmt: skip
+        if closed:
+            phase, since = Phase.HOLD, t
+        else:
+            # keep tracking the grasp while the fingers close (the object and the UAV move)
+            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, scene, None,
+                          closed_ap, True, pe, re, phase, since, _out)  # fmt: skip
+    # hold: the arms keep their command, the grippers stay closed
+    return _out(_apertures(robot, q_prev.copy(), arms, closed_ap), closed_ap, True, pe, re, "hold",
+                Phase.HOLD, since)  # fmt: skip
+
+
+def _current_aperture(robot: Robot, q: FloatArray, arms: tuple[str, ...]) -> FloatArray:
+    return np.array([float(np.sum(q[robot.finger_q_indices(a)])) for a in arms])
+
+
+def _track(
+    robot: Robot,
+    arms: tuple[str, ...],
+    q_ref: FloatArray,
+    tasks: list[IKTask],
+    config: ServoConfig,
+    speed: float,
+    scene: Any,
+    T_body_object: Transform | None,
+    aperture: FloatArray,
+    close: bool,
+    pe: FloatArray,
+    re: FloatArray,
+    phase: Phase,
+    since: float,
+    out: Any,
+) -> tuple[ServoCommand, ServoState]:
+    """One speed-limited IK step of the arms toward ``tasks`` and the gripper command."""
+    limited = _speed_limited(robot, arms, q_ref, tasks, speed * config.dt)
+    q_cmd, reason = _ik(robot, arms, q_ref, limited, config, scene, T_body_object)
+    # the fingers get their set-point: the gripper's own controller times the closing
+    q_cmd = _apertures(robot, q_cmd, arms, aperture)
+    return out(q_cmd, _current_aperture(robot, q_cmd, arms), close, pe, re, reason, phase, since)  # type: ignore[no-any-return]
+
+
+__all__ = [
+    "BACKENDS",
+    "GraspTarget",
+    "Phase",
+    "ServoCommand",
+    "ServoConfig",
+    "ServoState",
+    "as_target",
+    "servo_step",
+]
