@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from graspkit.candidates import generate_candidates
+from graspkit.candidates import collision_free, generate_candidates, tcp_poses
 from graspkit.contacts import cast_rays, generate_contacts, pair_folds, ray_directions, ray_grid
 from graspkit.gripper import load_gripper
 from graspkit.mesh import load_mesh
@@ -86,7 +86,44 @@ def main() -> int:
         s = cands.stats
         print(f"{res * 1e3:8.0f} {s.pairs_in:7d} {s.pairs_in_cone:8d} {s.poses:8d} "
               f"{s.collision_free:6d} {dt:8.3f} {dt / max(1, s.poses) * 1e6:8.1f}")
+    fcl_reference(mesh, gripper)
     return 0
+
+
+def fcl_reference(mesh, gripper) -> None:
+    """The probe-line collision test against an FCL box-mesh loop over the same poses (15 mm)."""
+    import fcl
+
+    pairs = generate_contacts(mesh, 0.015)
+    pairs = pairs.subset(pairs.width + 0.01 <= gripper.max_aperture)
+    idx = np.repeat(np.arange(len(pairs)), 8)
+    T = tcp_poses(np.asarray(pairs.points)[idx], np.tile(np.arange(8) * np.pi / 4, len(pairs)))
+    aperture = np.asarray(pairs.width)[idx] + 0.01
+    t = time.perf_counter()
+    free = collision_free(mesh, T, aperture, gripper)
+    t_ours = time.perf_counter() - t
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+    bvh.addSubModel(np.asarray(mesh.vertices), np.asarray(mesh.faces, dtype=np.int32))
+    bvh.endModel()
+    obj = fcl.CollisionObject(bvh, fcl.Transform())
+    t = time.perf_counter()
+    hit = np.zeros(len(T), dtype=bool)
+    depth = np.zeros(len(T))
+    for i, (Ti, a) in enumerate(zip(T, aperture)):
+        for ext, T_tcp_box in gripper.finger_boxes(float(a)):
+            Tw = Ti @ T_tcp_box
+            box = fcl.CollisionObject(fcl.Box(*ext), fcl.Transform(Tw[:3, :3], Tw[:3, 3]))
+            res = fcl.CollisionResult()
+            req = fcl.CollisionRequest(num_max_contacts=16, enable_contact=True)
+            if fcl.collide(obj, box, req, res):
+                hit[i] = True
+                depth[i] = max(depth[i], max(c.penetration_depth for c in res.contacts))
+    t_fcl = time.perf_counter() - t
+    penetrating = hit & (depth > 1e-6)
+    print(f"\ncollision test, {len(T)} poses at 15 mm: probe lines {t_ours:.3f} s, FCL loop "
+          f"{t_fcl:.3f} s ({t_fcl / t_ours:.0f}x); kept but FCL-penetrating "
+          f"{int(np.sum(free & penetrating))}, rejected but FCL-clear {int(np.sum(~free & ~hit))}")
 
 
 if __name__ == "__main__":
