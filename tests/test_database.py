@@ -319,4 +319,7 @@ def test_regenerating_a_bundled_database_gives_the_same_content_hash() -> None:
         load_mesh("box"), load_gripper(stored.meta["gripper"]["name"]), params["resolution"],
         mu=params["mu"], edges=params["edges"], soft_mu=params["soft_mu"], n_roll=params["n_roll"],
     )  # fmt: skip
-    assert rebuilt.content_hash() == stored.content_hash()
+    assert rebuilt.content_hash() == stored.content_hash(), (
+        "the pipeline's output changed: bump BUILD_REVISION in graspkit/database/build.py and run "
+        "python scripts/build_grasp_db.py"
+    )

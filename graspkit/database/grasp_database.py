@@ -131,8 +131,9 @@ class GraspDatabase:
             resolution: ray grid spacing [m].
             mu: Coulomb friction coefficient of the finger pads.
             edges: friction-cone edges of the linearised cone.
-            soft_mu: torsional friction of the soft-finger model (see ``build.DEFAULT_SOFT_MU``);
-                ``0`` scores hard point contacts (never force closure with two fingers).
+            soft_mu: torsional friction [m] of the soft-finger model; default ``(2/3) a mu`` with
+                ``a = build.DEFAULT_PAD_RADIUS``; ``0`` scores hard point contacts (never force
+                closure with two fingers).
             n_roll: gripper poses per contact pair, turned about the closing line.
             directions: extra ray directions, ``(d, 3)`` unit vectors or a count spread over the
                 sphere; ``None`` for the three box axes only.
@@ -227,8 +228,12 @@ class GraspDatabase:
         """The contact model the quality columns were computed with."""
         from graspkit.quality import QualityConfig
 
-        model = self.meta.get("quality_model") or {}
-        return QualityConfig(mu=float(model["mu"]), edges=int(model["edges"]), soft_mu=float(model["soft_mu"]))
+        model: Any = self.meta.get("quality_model")
+        try:
+            return QualityConfig(mu=float(model["mu"]), edges=int(model["edges"]), soft_mu=float(model["soft_mu"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            where = str(self.path) if self.path else "<memory>"
+            raise CorruptDatabase(where, f"metadata 'quality_model' {model!r} lacks mu/edges/soft_mu") from exc
 
     def content_hash(self) -> str:
         """sha256 over the metadata (minus creation time and timings) and every column's bytes.
@@ -376,9 +381,9 @@ class GraspDatabase:
         if index.ndim != 1 or (len(index) and (index.min() < -len(self) or index.max() >= len(self))):
             raise ConfigError("index", f"expected 1-D rows in [0, {len(self)}), got shape {index.shape}")
         columns = {
-            name: a[index] if name.split("/")[0] in ("candidates", "quality") else a
+            name: _readonly(a[index]) if fmt.row_group(name) == "candidates" else a
             for name, a in self.columns.items()
-        }  # fmt: skip
+        }  # fresh read-only arrays: the constructor keeps them without another copy
         meta = copy.deepcopy(self.meta)
         meta["counts"] = _counts(columns)
         db = GraspDatabase(meta, columns, path=None)
