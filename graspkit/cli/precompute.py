@@ -12,7 +12,7 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -135,10 +135,12 @@ def _table(rows: list[dict[str, Any]]) -> str:
         body.append((r["object"], str(r["pairs"]), str(r["candidates"]), str(r["force_closure"]), best,
                      f"{r['seconds']:.2f}", r["file"]))  # fmt: skip
     widths = [max(len(x[i]) for x in (head, *body)) for i in range(len(head) - 1)]
-    fmt_row: Callable[[tuple[str, ...]], str] = lambda x: "  ".join(  # noqa: E731
-        [x[i].ljust(widths[i]) if i == 0 else x[i].rjust(widths[i]) for i in range(len(widths))] + [x[-1]]
-    )
-    return "\n".join([fmt_row(head), *(fmt_row(x) for x in body)])
+
+    def line(x: tuple[str, ...]) -> str:  # object left-aligned, numbers right-aligned, file last
+        cells = [x[0].ljust(widths[0])] + [x[i].rjust(widths[i]) for i in range(1, len(widths))]
+        return "  ".join([*cells, x[-1]])
+
+    return "\n".join([line(head), *(line(x) for x in body)])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -155,11 +157,15 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     tasks = []
+    outputs: dict[str, str] = {}
     for index, name in enumerate(args.meshes):
         try:
             mesh = str(object_mesh(name))  # absolute: workers may run elsewhere
         except AssetNotFound:
             mesh = name  # reported as this mesh's failure, the others still run
+        stem = Path(mesh).stem
+        if outputs.setdefault(stem, name) != name:
+            raise ConfigError("MESH", f"{outputs[stem]} and {name} would both write {out / stem}.gkdb")
         tasks.append({
             "index": index, "mesh": mesh, "scale": args.scale, "gripper": _gripper_arg(args.gripper),
             "resolution": args.resolution, "mu": args.mu, "edges": args.edges, "soft_mu": args.soft_mu,

@@ -375,24 +375,22 @@ def decode(buffer: Buffer, where: str = "<bytes>", *, verify: bool = True) -> tu
     return meta, columns
 
 
-class MappedFile:
-    """A read-only memory map of a database file; errors opening it become ``DatabaseError``."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        try:
-            with open(self.path, "rb") as f:
-                size = os.fstat(f.fileno()).st_size
-                # mmap cannot map an empty file; an empty buffer still gets the header checks
-                self.buffer: Buffer = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if size else b""
-        except OSError as exc:
-            raise DatabaseError(self.path, f"cannot read: {exc.strerror or exc}") from exc
+def map_file(path: str | Path) -> Buffer:
+    """A read-only memory map of a file (``b""`` for an empty one); ``OSError`` becomes
+    :class:`~graspkit.errors.DatabaseError` naming the file."""
+    try:
+        with open(path, "rb") as f:
+            # mmap cannot map an empty file; an empty buffer still gets the header checks
+            if os.fstat(f.fileno()).st_size == 0:
+                return b""
+            return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)  # stays valid after close
+    except OSError as exc:
+        raise DatabaseError(path, f"cannot read: {exc.strerror or exc}") from exc
 
 
 def read_file(path: str | Path, *, verify: bool = True) -> tuple[dict[str, Any], Columns]:
     """Memory-map a database file: its metadata and read-only column views (see :func:`decode`)."""
-    mapped = MappedFile(path)
-    return decode(mapped.buffer, str(path), verify=verify)
+    return decode(map_file(path), str(path), verify=verify)
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
