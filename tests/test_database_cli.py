@@ -112,9 +112,11 @@ def test_precompute_with_two_local_jobs_gives_the_same_databases_as_one(tmp_path
         assert a.content_hash() == b.content_hash()
 
 
-def test_precompute_on_a_dask_local_cluster(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+@pytest.mark.parametrize("processes", [False, True], ids=["threads", "processes"])
+def test_precompute_on_a_dask_local_cluster(tmp_path: Path, capsys: pytest.CaptureFixture, processes: bool) -> None:
     distributed = pytest.importorskip("dask.distributed")
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=processes,
+                                  dashboard_address=None) as cluster:  # fmt: skip
         code = main(["precompute", "box", "missing_object", "--resolution", "0.02", "--out", str(tmp_path),
                      "--scheduler", cluster.scheduler_address, "--json"])  # fmt: skip
     summary = json.loads(capsys.readouterr().out)
