@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from graspkit.errors import ConfigError
 from graspkit.perception.camera import PointCloud
-from graspkit.transforms import axis_angle_to_matrix, invert, log_so3, make_transform
+from graspkit.transforms import axis_angle_to_matrix, invert, log_so3, make_transform, skew
 from graspkit.typed import BoolArray, FloatArray, Transform
 
 
@@ -257,10 +257,13 @@ def _point_step(q: FloatArray, m: FloatArray, cfg: IcpConfig) -> tuple[FloatArra
     R = Vt.T @ D @ U.T
     t = cm - R @ cq
     omega = log_so3(R)
-    # point-to-point information for the covariance: J = [−q×, I] per point and axis
-    qx = np.cross(np.eye(3)[None, :, :], q[:, None, :]).transpose(0, 2, 1)  # (n, 3, 3) = −[q]×
-    J = np.concatenate([qx, np.broadcast_to(np.eye(3), (len(q), 3, 3))], axis=2).reshape(-1, 6)
-    H = (J * np.repeat(w, 3)[:, None]).T @ J
+    # Σ wᵢ Jᵢᵀ Jᵢ with Jᵢ = [−[qᵢ]×, I] in closed form (for the covariance)
+    s1 = w @ q
+    H = np.zeros((6, 6))
+    H[:3, :3] = float(w @ np.einsum("ij,ij->i", q, q)) * np.eye(3) - (q * w[:, None]).T @ q
+    H[:3, 3:] = skew(s1)
+    H[3:, :3] = -skew(s1)
+    H[3:, 3:] = sw * np.eye(3)
     rmse = float(np.sqrt(np.sum(w * d * d) / sw))
     return np.concatenate([omega, t]), H, rmse
 

@@ -60,6 +60,7 @@ class _Caster:
             raise ConfigError("render.colour", f"need (3,) or ({len(mesh.faces)}, 3) values in [0, 1], got {c.shape}")
         self.face_colours = np.ascontiguousarray(c)
         self.face_normals = np.asarray(mesh.face_normals, dtype=float)
+        self.face_points = np.asarray(mesh.vertices, dtype=float)[np.asarray(mesh.faces)[:, 0]]
         self.corners = np.asarray(trimesh.bounds.corners(mesh.bounds), dtype=float)
         self.intersector = RayMeshIntersector(mesh)
 
@@ -79,17 +80,18 @@ class _Caster:
             return None
         return r0, r1, c0, c1
 
-    def cast(self, T_camera_mesh: Transform, rays: FloatArray) -> tuple[IntArray, FloatArray, IntArray]:
-        """First hits of camera-frame rays (z = 1): ray indices, depth z [m], face indices."""
+    def cast(self, T_camera_mesh: Transform, dirs: FloatArray) -> tuple[IntArray, FloatArray, IntArray]:
+        """First hits of unit camera-frame rays: ray indices, depth z [m], face indices."""
         T_mesh_camera = invert(T_camera_mesh)
         R, t = T_mesh_camera[:3, :3], T_mesh_camera[:3, 3]
-        dirs = rays / np.linalg.norm(rays, axis=1, keepdims=True)
-        origins = np.broadcast_to(t, dirs.shape)
-        tri, ray, loc = self.intersector.intersects_id(
-            origins, dirs @ R.T, multiple_hits=False, return_locations=True
-        )
-        dist = np.linalg.norm(loc - t, axis=1)
-        return ray.astype(np.int64), dist * dirs[ray, 2], tri.astype(np.int64)
+        d_mesh = dirs @ R.T
+        tri = np.asarray(self.intersector.intersects_first(np.broadcast_to(t, dirs.shape), d_mesh))
+        ray = np.flatnonzero(tri >= 0)
+        tri = tri[ray].astype(np.int64)
+        # distance along the ray to the hit face's plane (cheaper than trimesh's hit locations)
+        n = self.face_normals[tri]
+        dist = np.einsum("ij,ij->i", n, self.face_points[tri] - t) / np.einsum("ij,ij->i", n, d_mesh[ray])
+        return ray, dist * dirs[ray, 2], tri
 
 
 class Renderer:
@@ -148,23 +150,18 @@ class Renderer:
             r0, r1, c0, c1 = window
             rows, cols = np.mgrid[r0:r1, c0:c1]
             pix = (rows * cam.width + cols).ravel()
-            ray, z, tri = caster.cast(T, cam.pixel_rays[pix])
+            ray, z, tri = caster.cast(T, cam.unit_rays[pix])
             pix = pix[ray]
             closer = (z < depth[pix]) & (z > 0)
             pix, z, tri, ray = pix[closer], z[closer], tri[closer], ray[closer]
             n = caster.face_normals[tri] @ T[:3, :3].T
             depth[pix] = z
-            cosine[pix] = self._cosine(n, cam.pixel_rays[pix])
+            cosine[pix] = np.abs(np.einsum("ij,ij->i", n, cam.unit_rays[pix]))
             colour[pix] = caster.face_colours[tri]
             labels[pix] = k
         return self._finish(depth, colour, cosine, labels)
 
     # --- internals -------------------------------------------------------------------------------
-
-    @staticmethod
-    def _cosine(normals: FloatArray, rays: FloatArray) -> FloatArray:
-        d = rays / np.linalg.norm(rays, axis=1, keepdims=True)
-        return np.abs(np.einsum("ij,ij->i", normals, d))
 
     def _background_layer(self, T_camera_world: Transform | None) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int16]]:
         n = self.camera.width * self.camera.height
@@ -175,14 +172,14 @@ class Renderer:
         T_cw = np.asarray(T_camera_world, dtype=float)
         if self._cached_camera is None or not np.array_equal(self._cached_camera, T_cw):
             depth, colour, cosine = np.full(n, np.inf), np.tile(self.sky, (n, 1)), np.ones(n)
-            rays = self.camera.pixel_rays
+            rays = self.camera.unit_rays
             for caster, T_world_mesh in self._background:
                 T = T_cw @ T_world_mesh
                 ray, z, tri = caster.cast(T, rays)
                 closer = (z < depth[ray]) & (z > 0)
                 ray, z, tri = ray[closer], z[closer], tri[closer]
                 depth[ray] = z
-                cosine[ray] = self._cosine(caster.face_normals[tri] @ T[:3, :3].T, rays[ray])
+                cosine[ray] = np.abs(np.einsum("ij,ij->i", caster.face_normals[tri] @ T[:3, :3].T, rays[ray]))
                 colour[ray] = caster.face_colours[tri]
             self._cached_camera = T_cw.copy()
             self._cached_layer = (depth, colour, cosine)
@@ -199,13 +196,13 @@ class Renderer:
         rgb = colour * shade[:, None]
         z = np.where(hit & (depth >= cam.min_depth) & (depth <= cam.max_depth), depth, 0.0)
         if self.noise is not None:
-            z = self.noise.apply(z, cosine, self.rng)
+            z = self.noise.apply(z, cosine, self.rng, (cam.height, cam.width))
             z = np.where((z >= cam.min_depth) & (z <= cam.max_depth), z, 0.0)
             if self.noise.colour_sigma > 0:
-                rgb = rgb + self.rng.standard_normal(rgb.shape) * self.noise.colour_sigma
+                rgb = rgb + self.rng.standard_normal(rgb.shape, dtype=np.float32) * self.noise.colour_sigma
         shape = (cam.height, cam.width)
         return Frame(
-            rgb=np.clip(np.round(rgb * 255.0), 0, 255).astype(np.uint8).reshape(*shape, 3),
+            rgb=np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8).reshape(*shape, 3),
             depth=z.astype(np.float32).reshape(shape),
             labels=labels.reshape(shape),
         )

@@ -226,20 +226,24 @@ class Tracker:
         cloud = self._crop(rgb, depth, box, None)
         if len(cloud) < self.config.icp.min_correspondences:
             return None
+        # coarse alignment of every hypothesis on a quarter of the crop, then refine the 3 best
+        sub = PointCloud(points=cloud.points[::4], normals=cloud.normals[::4], colours=cloud.colours[::4])
+        coarse: list[tuple[float, int, IcpResult]] = []
+        for k, R in enumerate(self._hypotheses()):
+            r = icp(self.model, sub, self._place(R, cloud), self.config.reacquire_icp)
+            if r.ok:
+                coarse.append((view_score(self.model, r.T_camera_object, depth, self.camera), k, r))
+        coarse.sort(key=lambda c: (-c[0], c[1]))
         best: IcpResult | None = None
-        best_score = -np.inf
-        for R in self._hypotheses():
-            T0 = self._place(R, cloud)
-            coarse = icp(self.model, cloud, T0, self.config.reacquire_icp)
-            if not coarse.ok:
-                continue
-            fine = icp(self.model, cloud, coarse.T_camera_object, self.config.icp)
+        best_score, best_rank = -np.inf, np.inf
+        for _, k, r in coarse[:3]:
+            fine = icp(self.model, cloud, r.T_camera_object, self.config.icp)
             if not fine.ok:
                 continue
             score = view_score(self.model, fine.T_camera_object, depth, self.camera)
-            # keep the first (closest to the last known orientation) unless another is clearly better
-            if score > best_score + 0.02:
-                best, best_score = fine, score
+            # prefer the hypothesis closest to the last known orientation (lowest k) on a near-tie
+            if score > best_score + 0.02 or (score > best_score - 0.02 and k < best_rank):
+                best, best_score, best_rank = fine, score, k
         return best
 
     def _hypotheses(self) -> list[FloatArray]:
