@@ -389,6 +389,7 @@ class CollisionScene:
             obj = pin.GeometryObject(f"object_{k}", 0, 0, pin.SE3.Identity(), shape)
             self._object_ids.append(int(gm.addGeometryObject(obj)))
         self._n_object = len(pieces)
+        self._object_index = np.asarray(self._object_ids, dtype=np.int64)
         pairs = list(self._robot_pairs)
         for a in range(self.n_robot_geometries):
             if self._geom_arm[a] is None or (self._allow_fingers and self._geom_finger[a]):
@@ -409,10 +410,12 @@ class CollisionScene:
         self._spheres()
 
     def _spheres(self) -> None:
-        """Bounding sphere of each geometry in its joint frame (broad phase)."""
+        """Bounding sphere and box of each geometry in its joint frame (broad phase)."""
         gm = self.geometry_model
         n = len(gm.geometryObjects)
         centre = np.zeros((n, 3))
+        half = np.zeros((n, 3))
+        box_R = np.zeros((n, 3, 3))
         radius = np.zeros(n)
         joint = np.zeros(n, dtype=np.int64)
         for i, g in enumerate(gm.geometryObjects):
@@ -421,10 +424,20 @@ class CollisionScene:
             lo, hi = np.asarray(geom.aabb_local.min_), np.asarray(geom.aabb_local.max_)
             M = g.placement
             centre[i] = M.rotation @ ((lo + hi) / 2) + M.translation
+            half[i] = (hi - lo) / 2
+            box_R[i] = M.rotation
             radius[i] = np.linalg.norm(hi - lo) / 2
             joint[i] = g.parentJoint
-        self._centre, self._radius, self._geom_joint = centre, radius, joint
+        self._centre, self._half, self._box_R = centre, half, box_R
+        self._radius, self._geom_joint = radius, joint
         self._joints_used = np.unique(joint)
+        self._static = np.flatnonzero(joint == 0)
+        self._select_cache: dict[tuple[Any, ...], np.ndarray] = {}
+        arm_names = self.robot.arm_names
+        self._pair_arm_mask = {
+            a: np.array([pa == a or pb == a for pa, pb in zip(self._pair_arm_a, self._pair_arm_b)], dtype=bool)
+            for a in arm_names
+        }
 
     # --- queries -----------------------------------------------------------------------------
 
@@ -437,52 +450,79 @@ class CollisionScene:
         """Number of active pairs per group."""
         return {g: int(np.sum(self._pair_group == i)) for i, g in enumerate(GROUPS)}
 
-    def _place(self, q: Any, T_body_object: Any) -> FloatArray:
-        """FK and geometry placements; returns world sphere centres (G, 3)."""
+    def _place(self, q: Any, T_body_object: Any) -> tuple[FloatArray, FloatArray]:
+        """FK and geometry placements; world box centres (G, 3) and rotations (G, 3, 3)."""
         q = self.robot.check_q(q)
         model, data, gm, gd = self.model, self.data, self.geometry_model, self.geometry_data
         pin.forwardKinematics(model, data, q)
         pin.updateGeometryPlacements(model, data, gm, gd)
         T = np.eye(4) if T_body_object is None else np.asarray(T_body_object, dtype=float)
+        R = np.empty((model.njoints, 3, 3))
+        p = np.empty((model.njoints, 3))
+        for j in self._joints_used:
+            Mj = data.oMi[int(j)]
+            R[j], p[j] = Mj.rotation, Mj.translation
+        gj = self._geom_joint
+        centres = np.einsum("gij,gj->gi", R[gj], self._centre) + p[gj]
+        rotations = R[gj] @ self._box_R
         if self._object_ids:
             if T.shape != (4, 4):
                 raise ConfigError("T_body_object", f"expected (4, 4), got {T.shape}")
             M = pin.SE3(T[:3, :3], T[:3, 3])
             for i in self._object_ids:
                 gd.oMg[i] = M
-        R = np.empty((model.njoints, 3, 3))
-        p = np.empty((model.njoints, 3))
-        for j in self._joints_used:
-            Mj = data.oMi[int(j)]
-            R[j], p[j] = Mj.rotation, Mj.translation
-        centres = np.einsum("gij,gj->gi", R[self._geom_joint], self._centre) + p[self._geom_joint]
-        if self._object_ids:
-            ids = np.asarray(self._object_ids)
+            ids = self._object_index
             centres[ids] = self._centre[ids] @ T[:3, :3].T + T[:3, 3]
-        return centres
+            rotations[ids] = T[:3, :3] @ self._box_R[ids]
+        return centres, rotations
 
     def _select(self, groups: Sequence[str], arms: Sequence[str] | None) -> np.ndarray:
+        key = (tuple(groups), None if arms is None else tuple(arms))
+        cached = self._select_cache.get(key)
+        if cached is not None:
+            return cached
         for g in groups:
             if g not in GROUPS:
                 raise ConfigError("groups", f"unknown group {g!r}; valid groups: {', '.join(GROUPS)}")
         mask = np.isin(self._pair_group, [GROUPS.index(g) for g in groups])
         if arms is not None:
+            any_arm = np.zeros(len(mask), dtype=bool)
             for a in arms:
                 self.robot.arm(a)
-            mask &= np.array([pa in arms or pb in arms for pa, pb in zip(self._pair_arm_a, self._pair_arm_b)],
-                             dtype=bool)
-        return np.flatnonzero(mask)
+                any_arm |= self._pair_arm_mask[a]
+            mask &= any_arm
+        out = np.flatnonzero(mask)
+        out.setflags(write=False)
+        self._select_cache[key] = out
+        return out
 
-    def _near(self, centres: FloatArray, pairs: np.ndarray, margin: float) -> np.ndarray:
-        a, b = self._pair_a[pairs], self._pair_b[pairs]
-        gap = np.linalg.norm(centres[a] - centres[b], axis=1) - self._radius[a] - self._radius[b]
-        return pairs[gap <= margin]
+    def _near(self, placed: tuple[FloatArray, FloatArray], pairs: np.ndarray, margin: float) -> np.ndarray:
+        """Pairs whose bounding volumes come within ``margin``.
+
+        The bound is the larger of sphere–sphere and, for static pieces (airframe, safe volume,
+        object), sphere–box: a safe-volume cylinder's sphere alone would let every arm piece
+        through. Computed as (G, G) matrices over geometries (G ~ 70) rather than per pair
+        (~1000 pairs): a few small array operations instead of many gathers.
+        """
+        centres, rotations = placed
+        r = self._radius
+        sq = np.einsum("ij,ij->i", centres, centres)
+        d2 = sq[:, None] + sq[None, :] - 2.0 * (centres @ centres.T)
+        gap = np.sqrt(np.maximum(d2, 0.0)) - r[:, None] - r[None, :]
+        st = self._static
+        if st.size:
+            # sphere i against box s: distance from the centre to the box, minus the radius
+            local = np.matmul(centres[None, :, :] - centres[st][:, None, :], rotations[st])  # (S, G, 3)
+            excess = np.maximum(np.abs(local) - self._half[st][:, None, :], 0.0)
+            box_gap = np.sqrt(np.einsum("sgk,sgk->gs", excess, excess)) - r[:, None]
+            gap[:, st] = np.maximum(gap[:, st], box_gap)
+        return pairs[gap[self._pair_a[pairs], self._pair_b[pairs]] <= margin]
 
     def _colliding_pairs(self, q: Any, T_body_object: Any, pairs: np.ndarray, stop: bool) -> list[int]:
-        centres = self._place(q, T_body_object)
+        placed = self._place(q, T_body_object)
         out = []
         gm, gd = self.geometry_model, self.geometry_data
-        for k in self._near(centres, pairs, 0.0):
+        for k in self._near(placed, pairs, 0.0):
             if pin.computeCollision(gm, gd, int(k)):
                 out.append(int(k))
                 if stop:
@@ -560,27 +600,33 @@ class CollisionScene:
             sel = np.asarray(pairs, dtype=np.int64)
             if arms is not None:
                 sel = np.intersect1d(sel, self._select(GROUPS, arms))
-        centres = self._place(q, T_body_object)
+        placed = self._place(q, T_body_object)
         if max_distance is not None:
-            sel = self._near(centres, sel, float(max_distance))
+            sel = self._near(placed, sel, float(max_distance))
         gm, gd = self.geometry_model, self.geometry_data
         n = len(sel)
         d = np.empty(n)
-        pa = np.empty((n, 3))
-        pb = np.empty((n, 3))
-        nrm = np.empty((n, 3))
-        for i, k in enumerate(sel):
-            res = pin.computeDistance(gm, gd, int(k))
-            p1, p2 = np.asarray(res.getNearestPoint1()), np.asarray(res.getNearestPoint2())
-            n12 = np.asarray(res.normal)
+        p1 = np.empty((n, 3))
+        p2 = np.empty((n, 3))
+        n12 = np.empty((n, 3))
+        for i, k in enumerate(sel.tolist()):
+            res = pin.computeDistance(gm, gd, k)
             d[i] = res.min_distance
-            if self._swap[k]:
-                p1, p2, n12 = p2, p1, -n12
-            pa[i], pb[i] = p1, p2
-            gap = p2 - p1
-            length = np.linalg.norm(gap)
-            # the witness points give the normal exactly when apart; coal's normal when touching
-            nrm[i] = gap / length if length > 1e-9 and d[i] > 0 else n12 / max(np.linalg.norm(n12), 1e-12)
+            p1[i] = res.getNearestPoint1()
+            p2[i] = res.getNearestPoint2()
+            n12[i] = res.normal
+        # pinocchio orders a pair (min index, max index): swap back so that a is the arm side
+        swap = self._swap[sel][:, None]
+        pa = np.where(swap, p2, p1)
+        pb = np.where(swap, p1, p2)
+        coal_n = np.where(swap, -n12, n12)
+        gap = pb - pa
+        length = np.linalg.norm(gap, axis=1)
+        # the witness points give the normal exactly when apart; coal's normal when touching
+        apart = (length > 1e-9) & (d > 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            nrm = np.where(apart[:, None], gap / length[:, None],
+                           coal_n / np.maximum(np.linalg.norm(coal_n, axis=1), 1e-12)[:, None])
         if max_distance is not None:
             keep = d <= max_distance
             sel, d, pa, pb, nrm = sel[keep], d[keep], pa[keep], pb[keep], nrm[keep]

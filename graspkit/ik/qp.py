@@ -27,6 +27,15 @@ from graspkit.ik.config import DEFAULT_CONFIG, IKConfig, IKResult
 from graspkit.ik.task import IKTask, coerce_task, task_residual
 from graspkit.typed import FloatArray
 
+#: extra solves per step for pairs that a step would bring below d_safe from beyond d_influence
+_GUARD_ROUNDS = 3
+#: the dampers aim this far above d_safe [m]
+_LIN_MARGIN = 5e-4
+#: halvings of the step tried when the linearised dampers still let a pair below d_safe
+_BACKTRACK = 8
+#: a pair counts as too close below d_safe − this [m] (the converged damper sits at d_safe)
+_SLACK = 1e-6
+
 
 def build_qp(
     robot: Any,
@@ -76,36 +85,57 @@ def build_qp(
         dist = scene.distances(q, T_body_object, arms=tuple(arms), max_distance=config.d_influence)
         if len(dist.distance):
             G, h = _damper_rows(robot, q, v_idx, dist, scene.d_safe, config, dt)
-    return dict(P=P, c=c, G=G, h=h, lb=lb, ub=ub, q_indices=q_idx, position_error=pe_max,
+    return dict(P=P, c=c, G=G, h=h, lb=lb, ub=ub, q_indices=q_idx, v_indices=v_idx, position_error=pe_max,
                 orientation_error=re_max, converged=converged, distances=dist)
 
 
 def _damper_rows(
-    robot: Any, q: FloatArray, v_idx: np.ndarray, dist: Any, d_safe: float, config: IKConfig, dt: float
+    robot: Any, q: FloatArray, v_idx: np.ndarray, dist: Any, d_safe: float, config: IKConfig,
+    dt: float, guard: bool = False,
 ) -> tuple[FloatArray, FloatArray]:
+    """Rows ``G Δθ <= h`` of the velocity dampers (``guard``: the no-crossing rows
+    ``Δd >= −(d − d_safe)`` of pairs found beyond ``d_influence``)."""
     model, data = robot.model, robot.data
     pin.computeJointJacobians(model, data, q)
     span = config.d_influence - d_safe
     if span <= 0:
         raise ConfigError("d_influence", f"must exceed the scene's d_safe={d_safe}, got {config.d_influence}")
-    rows = np.zeros((len(dist.distance), len(v_idx)))
-    for k in range(len(dist.distance)):
-        Ja = _point_jacobian(model, data, int(dist.joint_a[k]), dist.p_a[k])
-        Jb = _point_jacobian(model, data, int(dist.joint_b[k]), dist.p_b[k])
-        rows[k] = dist.normal[k] @ (Ja - Jb)[:, v_idx]
+    n = len(dist.distance)
+    rows = np.zeros((n, len(v_idx)))
+    joints = np.unique(np.concatenate([dist.joint_a, dist.joint_b]))
+    cache = {int(j): (_joint_jacobian(model, data, int(j)), np.array(data.oMi[int(j)].translation))
+             for j in joints if j > 0}
+    for side, sign in ((0, 1.0), (1, -1.0)):
+        joint_ids = dist.joint_a if side == 0 else dist.joint_b
+        points = dist.p_a if side == 0 else dist.p_b
+        for j, (J, origin) in cache.items():
+            sel = np.flatnonzero(joint_ids == j)
+            if not sel.size:
+                continue
+            # nᵀ J_p = nᵀ(J_v − [r]× J_ω) = nᵀJ_v − (r × n)ᵀ J_ω ... with r × n = −n × r
+            nrm = dist.normal[sel]
+            r = points[sel] - origin
+            rxn = np.cross(r, nrm)
+            rows[sel] += sign * (nrm @ J[:3, v_idx] + rxn @ J[3:, v_idx])
+    # aim a little above d_safe: the rows are first-order, and a step that ends exactly on
+    # d_safe overshoots it by the curvature term
+    target = d_safe + _LIN_MARGIN
+    if guard:
+        return rows, dist.distance - target
     gain = min(config.xi * dt / span, 1.0)
-    h = gain * (dist.distance - d_safe)
-    return rows, h
+    return rows, gain * (dist.distance - target)
 
 
-def _point_jacobian(model: pin.Model, data: pin.Data, joint: int, p: FloatArray) -> FloatArray:
-    """(3, nv) Jacobian of a point fixed to ``joint``'s body, in body (root) axes."""
-    if joint == 0:
-        return np.zeros((3, model.nv))
-    J = pin.getJointJacobian(model, data, joint, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-    r = p - data.oMi[joint].translation
-    # v_p = v_o + ω × r = v_o − r × ω
-    return J[:3] - np.cross(r, J[3:], axisa=0, axisb=0, axisc=0)
+def _joint_jacobian(model: pin.Model, data: pin.Data, joint: int) -> FloatArray:
+    return np.asarray(pin.getJointJacobian(model, data, joint, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED))
+
+
+def _too_close(scene: Any, q: FloatArray, idx: np.ndarray, x: FloatArray, T_body_object: Any,
+               arms: Sequence[str]) -> list[int]:
+    q_next = q.copy()
+    q_next[idx] += x
+    close = scene.distances(q_next, T_body_object, arms=arms, max_distance=scene.d_safe - _SLACK)
+    return list(close.pair.tolist())
 
 
 def qp_step(
@@ -151,13 +181,40 @@ def qp_step(
     qp = build_qp(robot, arms, q, tasks, config, scene=scene, T_body_object=T_body_object, dt=dt)
     if qp["converged"]:
         return IKResult(q.copy(), True, 0, qp["position_error"], qp["orientation_error"], "converged")
-    x = qpsolvers.solve_qp(qp["P"], qp["c"], qp["G"], qp["h"], lb=qp["lb"], ub=qp["ub"],
-                           solver=config.solver)
-    if x is None or not np.all(np.isfinite(x)):
-        return IKResult(q.copy(), False, 1, qp["position_error"], qp["orientation_error"], "infeasible")
-    x = np.minimum(np.maximum(x, qp["lb"]), qp["ub"])
+    G, h = qp["G"], qp["h"]
+    row_of = set() if qp["distances"] is None else set(qp["distances"].pair.tolist())
+    step_dt = config.dt if dt is None else float(dt)
+    idx = qp["q_indices"]
+    for _ in range(_GUARD_ROUNDS + 1):
+        x = qpsolvers.solve_qp(qp["P"], qp["c"], G, h, lb=qp["lb"], ub=qp["ub"], solver=config.solver)
+        if x is None or not np.all(np.isfinite(x)):
+            return IKResult(q.copy(), False, 1, qp["position_error"], qp["orientation_error"], "infeasible")
+        x = np.minimum(np.maximum(x, qp["lb"]), qp["ub"])
+        if scene is None:
+            break
+        # the dampers are linear in Δθ: a pair from beyond d_influence can close the gap within
+        # one step (fast joints, long links): constrain the pairs the step brings below d_safe
+        close = _too_close(scene, q, idx, x, T_body_object, arms)
+        new = [k for k in close if k not in row_of]
+        if not new:
+            break
+        row_of.update(new)
+        extra = scene.distances(q, T_body_object, pairs=new)
+        G2, h2 = _damper_rows(robot, q, qp["v_indices"], extra, scene.d_safe, config, step_dt, guard=True)
+        G = G2 if G is None else np.vstack([G, G2])
+        h = h2 if h is None else np.concatenate([h, h2])
+    x = np.asarray(x, dtype=float)
+    if scene is not None:
+        # what linearisation still misses (a rotating link's curvature) a backtracking line
+        # search removes: d is continuous and q itself is clear, so a short enough step is safe
+        for _ in range(_BACKTRACK):
+            if not _too_close(scene, q, idx, x, T_body_object, arms):
+                break
+            x = 0.5 * x
+        else:
+            return IKResult(q.copy(), False, 1, qp["position_error"], qp["orientation_error"], "infeasible")
     q_next = q.copy()
-    q_next[qp["q_indices"]] += x
+    q_next[idx] += x
     return IKResult(q_next, False, 1, qp["position_error"], qp["orientation_error"], "step")
 
 

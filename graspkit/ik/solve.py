@@ -385,12 +385,12 @@ def solve_ik_batch(
                     qs = Q[i].copy()
                     qs[idx] = table.q_arm[s]
                     starts.append(qs)
-                r = _attempts(robot, arm, btask.template.with_target(T_targets[i]), starts, config, max_iters)
-                iterations[i] += r.iterations
+                one = _attempts(robot, arm, btask.template.with_target(T_targets[i]), starts, config, max_iters)
+                iterations[i] += one.iterations
                 used[i] += len(starts) - 1
-                converged[i] = r.converged
-                Q[i] = best_q[i] = r.q
-                pe_all[i], re_all[i] = r.position_error, r.orientation_error
+                converged[i] = one.converged
+                Q[i] = best_q[i] = one.q
+                pe_all[i], re_all[i] = one.position_error, one.orientation_error
             break
         T, J = chain.forward(Q[active])
         e, Jt, pe, re = btask.residual(T, J, active)  # type: ignore[arg-type]
