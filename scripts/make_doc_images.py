@@ -28,6 +28,12 @@ PICTURES: dict[str, tuple[list[str], tuple[int, int]]] = {
          "0.2", "0", "-0.25"],
         (1000, 700),
     ),
+    # the same on the cylinder, which the planner handles today (see docs/viz.md)
+    "viz_dual_grasp_cylinder": (
+        ["view", "cylinder", "--plan", "--top", "0", "--no-contacts", "--object-pose", "0.2", "0", "-0.25",
+         "0", "0", "0", "--camera", "0.85", "-0.4", "0.05", "0.15", "0", "-0.2"],
+        (1000, 700),
+    ),
     # contact pairs of the U-shape coloured by their best epsilon, with the ray grid (paper Fig. 5)
     "viz_u_shape_contacts": (
         ["view", "u_shape", "--robot", "none", "--top", "0", "--rays", "--opacity", "0.45",

@@ -51,7 +51,7 @@ RAY_RGB = (0.6, 0.6, 0.6)
 NORMAL_RGB = (0.1, 0.1, 0.9)
 CONE_RGB = (0.95, 0.65, 0.10)
 APPROACH_RGB = (0.2, 0.6, 0.95)
-ARM_RGB = ((0.15, 0.45, 0.95), (0.95, 0.30, 0.15), (0.2, 0.7, 0.3))
+ARM_RGB = ((0.10, 0.70, 0.35), (0.95, 0.45, 0.10), (0.60, 0.25, 0.80))  # left, right, other
 
 
 def _transform(T: ArrayLike | None, field: str) -> Transform:
@@ -464,7 +464,7 @@ class Scene:
         Args:
             arm: arm name (the node name). points: (n, 3) TCP positions [m].
             free: (n,) bool, samples free of self-collision; only those are drawn.
-            color: RGB; default one colour per arm (left blue, right orange).
+            color: RGB; default one colour per arm (left green, right orange).
 
         Returns:
             The number of points drawn.

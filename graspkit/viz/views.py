@@ -156,8 +156,9 @@ def draw_plan(
     T_object_body = invert(plan.T_body_object)
     for i, (arm, grasp) in enumerate(g.arms.items()):
         rgb = ARM_RGB[i % len(ARM_RGB)]
+        # translucent: the robot's own fingers are drawn at (nearly) the same place
         scene.add_grippers(gripper, T_object_body @ grasp.T_body_tcp, [grasp.width], group="dual",
-                           names=[arm], color=rgb)
+                           names=[arm], color=rgb, opacity=0.6)
         if approach:
             scene.add_grippers(gripper, T_object_body @ grasp.T_body_approach, None, group="dual",
                                names=[f"{arm}_approach"], color=rgb, opacity=0.3)
