@@ -1,0 +1,70 @@
+"""``graspkit plan``: ranked dual grasps of a database's object at a given pose."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register the ``plan`` sub-command."""
+    p = subparsers.add_parser(
+        "plan",
+        help="plan ranked (dual) grasps for an object pose",
+        description="Check every candidate of a grasp database for reach, IK and collisions at the "
+        "given object pose in the robot's body frame, pair the two arms' feasible grasps and rank "
+        "them by stability and closeness. Prints the ranked table and why candidates were rejected.",
+    )
+    p.add_argument("db", metavar="DB", help="database file, or the short name of a bundled object")
+    p.add_argument("--robot", default="aerial_dual_arm_4dof", help="robot name or URDF path")
+    p.add_argument(
+        "--object-pose",
+        nargs=6,
+        type=float,
+        metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
+        default=None,
+        help="object pose in the body frame [m, rad] (default: in front of and below the shoulders)",
+    )
+    p.add_argument("--top", type=int, default=10, help="ranked grasps to print (default 10)")
+    p.add_argument("--method", choices=("dls", "qp"), default="dls", help="IK backend (default dls)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+#: Where the bundled robots' shared workspace is: below the body, between the shoulders [m, rad].
+DEFAULT_OBJECT_POSE = (0.25, 0.0, -0.3, 0.0, 0.0, 0.0)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Plan and print."""
+    from graspkit.cli.info import resolve_database
+    from graspkit.database import GraspDatabase
+    from graspkit.planner import PlannerConfig, plan_grasps
+    from graspkit.robot import load_robot
+    from graspkit.transforms import pose_from_xyz_rpy
+
+    robot = load_robot(args.robot)
+    db = GraspDatabase.load(resolve_database(args.db))
+    T_body_object = pose_from_xyz_rpy(args.object_pose or DEFAULT_OBJECT_POSE)
+    config = PlannerConfig(ik_method=args.method, top=max(args.top, 1))
+    plan = plan_grasps(robot, db, T_body_object, robot.home, config)
+    if args.json:
+        print(json.dumps(plan.to_dict(top=args.top), indent=2))
+        return 0
+    print(f"{robot.name}: {plan.candidates_checked} candidate poses checked in {plan.seconds:.3f} s; "
+          f"feasible per arm: " + ", ".join(f"{a} {len(f)}" for a, f in plan.feasible.items()))
+    if plan.grasps:
+        arms = list(plan.grasps[0].arms)
+        header = "  ".join(f"{a:>10}" for a in arms)
+        print(f"{'rank':>4}  {header}  {'epsilon':>9}  {'task':>7}  {'travel':>7}  {'cost':>8}")
+        for rank, g in enumerate(plan.grasps[: args.top], 1):
+            cells = "  ".join(
+                f"{g.arms[a].candidate:>9}{'*' if g.arms[a].flipped else ' '}" for a in arms
+            )
+            print(f"{rank:>4}  {cells}  {g.ferrari_canny:9.4f}  {g.task:7.3f}  {g.closeness:7.3f}  {g.cost:8.3f}")
+        print("(* candidate turned half a turn about its approach axis)")
+    else:
+        print(f"no feasible grasp: mostly {plan.why_empty}")
+    print("rejections: " + ", ".join(f"{k} {v}" for k, v in plan.rejections.items()))
+    return 0
