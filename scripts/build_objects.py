@@ -148,7 +148,7 @@ def mug() -> tuple[trimesh.Trimesh, str]:
 
 #: Crawler mock-up dimensions [m].
 CR_W, CR_L, CR_H = 0.233, 0.254, 0.086
-CR_TRACK_W, CR_GAP = 0.035, 0.0065
+CR_TRACK_W, CR_GAP = 0.035, 0.018  # the gap takes a finger (10 mm) + clearance: top grasps of a track
 CR_WHEEL_R, CR_CORE_R, CR_AXLE_Y = 0.043, 0.039, 0.084
 CR_WHEEL_SECTIONS = 300  # fine wheels bring the mock-up to the authors' ~6k triangles
 
@@ -187,7 +187,8 @@ a scan of the real crawler.
   {CR_WHEEL_R} m ({CR_WHEEL_SECTIONS}-gons) at y = 0 and y = {2 * CR_AXLE_Y} m joined by a belt core of half height
   {CR_CORE_R} m, with {CR_WHEEL_R - CR_CORE_R:.3f} m grousers every 0.012 m on top and bottom.
 - Body: {2 * body_half:.3f} × 0.220 × 0.050 m box from z = 0.02 m, separated from each track by a
-  {CR_GAP} m gap (non-convex), joined to the tracks by four 0.008 m radius axles; a 0.06 × 0.04 ×
+  {CR_GAP} m gap (non-convex; wide enough for a 10 mm finger with 5 mm clearance, so a track can be
+  grasped from above), joined to the tracks by four 0.008 m radius axles; a 0.06 × 0.04 ×
   0.016 m sensor head on top at the front.
 - Direction of travel: +y. Up: +z.
 - Origin: on the ground plane (z = 0) below the rear axle (y = 0), x centred. The bounding box centre
