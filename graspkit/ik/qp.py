@@ -130,6 +130,19 @@ def _joint_jacobian(model: pin.Model, data: pin.Data, joint: int) -> FloatArray:
     return np.asarray(pin.getJointJacobian(model, data, joint, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED))
 
 
+def _solve(P: FloatArray, c: FloatArray, G: FloatArray | None, h: FloatArray | None,
+           lb: FloatArray, ub: FloatArray, solver: str) -> FloatArray | None:
+    import qpsolvers
+
+    if solver == "osqp":  # OSQP takes sparse matrices; converting here keeps qpsolvers quiet
+        import scipy.sparse as sp
+
+        P = sp.csc_matrix(P)
+        G = None if G is None else sp.csc_matrix(G)
+        return qpsolvers.solve_qp(P, c, G, h, lb=lb, ub=ub, solver=solver, raise_error=False)
+    return qpsolvers.solve_qp(P, c, G, h, lb=lb, ub=ub, solver=solver)
+
+
 def _too_close(scene: Any, q: FloatArray, idx: np.ndarray, x: FloatArray, T_body_object: Any,
                arms: Sequence[str]) -> list[int]:
     q_next = q.copy()
@@ -167,8 +180,6 @@ def qp_step(
         :class:`IKResult` (errors of the worst arm at the input ``q``); ``reason="infeasible"``
         with ``q`` unchanged when the QP has no solution.
     """
-    import qpsolvers
-
     arms = (arm,) if isinstance(arm, str) else tuple(arm)
     if isinstance(arm, str):
         targets = [target]
@@ -186,7 +197,7 @@ def qp_step(
     step_dt = config.dt if dt is None else float(dt)
     idx = qp["q_indices"]
     for _ in range(_GUARD_ROUNDS + 1):
-        x = qpsolvers.solve_qp(qp["P"], qp["c"], G, h, lb=qp["lb"], ub=qp["ub"], solver=config.solver)
+        x = _solve(qp["P"], qp["c"], G, h, qp["lb"], qp["ub"], config.solver)
         if x is None or not np.all(np.isfinite(x)):
             return IKResult(q.copy(), False, 1, qp["position_error"], qp["orientation_error"], "infeasible")
         x = np.minimum(np.maximum(x, qp["lb"]), qp["ub"])
@@ -214,7 +225,8 @@ def qp_step(
         else:
             return IKResult(q.copy(), False, 1, qp["position_error"], qp["orientation_error"], "infeasible")
     q_next = q.copy()
-    q_next[idx] += x
+    # q + (q_max − q) can round one ulp past q_max: clip the sum, not only the step
+    q_next[idx] = np.minimum(np.maximum(q[idx] + x, robot.lower[idx]), robot.upper[idx])
     return IKResult(q_next, False, 1, qp["position_error"], qp["orientation_error"], "step")
 
 
