@@ -1,13 +1,48 @@
-"""Exact hull queries for batches of grasps (Qhull version; the compiled path replaces it)."""
+"""Exact hull queries for batches of grasps: separation pre-test plus origin-directed hull.
+
+For each grasp (``M`` wrenches in 6-D) the compiled kernel
+
+1. runs a few Frank–Wolfe iterations toward the point of ``conv(W)`` nearest the origin; any
+   iterate ``x`` with ``min_i x·w_i > 0`` separates the origin from the hull, so ε = 0 exactly;
+2. otherwise builds the hull incrementally, *directed by the query*: from a simplex of 7 affinely
+   independent wrenches it repeatedly takes the facet of smallest offset ``o`` (signed distance
+   of its plane from the origin), asks the support ``h = max_i n·w_i`` along its normal and, if
+   ``h − o`` exceeds ``TOLERANCE · max|w|``, adds the support point (visible facets found by a
+   walk over facet adjacency, horizon ridges coned to the new point). The current polytope lies
+   inside the true hull, so ``o <= ε <= h`` certifies the value on exit; only facets near the
+   origin are ever built.
+
+The same machinery certifies every facet (the full hull, for the volume) or the facets hit by
+the rays of a task wrench set (the task metric). ``norm="linf"`` uses the support function of the
+Minkowski sum ``⊕_i conv({0} ∪ W_i)`` instead of building its ``(P + 1)^k`` points. Any detected
+inconsistency (a facet plane on the wrong side of the interior point, an unmatched horizon ridge,
+an exhausted workspace) sends that grasp to scipy's Qhull (:mod:`graspkit.quality.qhull`).
+"""
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
 from graspkit.quality import qhull
 from graspkit.typed import FloatArray
+
+#: facet certified when ``h − o <= TOLERANCE · max_i |w_i|`` (also the visibility threshold scale)
+TOLERANCE = 1e-12
+#: wrenches affinely flat (no 6-D hull: ε = volume = 0) below this relative spread
+RANK_TOLERANCE = 1e-10
+FC_TOLERANCE = qhull.FC_TOLERANCE
+FW_ITERATIONS = 24
+
+OK, FLAT, FAILED = 0, 1, 2
+
+_jit = numba.njit(cache=True, nogil=True)
+# small helpers are inlined at numba-IR level: a call boundary makes numba reference-count every
+# array argument, and those atomic increments dominated the run time before
+_inline = numba.njit(cache=True, nogil=True, inline="always")
 
 
 class HullResult(NamedTuple):
@@ -16,18 +51,772 @@ class HullResult(NamedTuple):
     eps: FloatArray
     volume: FloatArray
     task: FloatArray
+    fallback: np.ndarray  # (N,) bool: grasps that were re-solved with Qhull
 
 
-def _task_one(W: FloatArray, task: FloatArray, origin: FloatArray | None) -> float:
-    pts = np.vstack([W, np.zeros((1, 6))])
-    facets = qhull.hull_facets(pts)
-    if facets is None:
-        return 0.0
-    normals, offsets, _ = facets
-    if origin is not None and (normals @ origin > offsets).any():
-        return 0.0
-    k = qhull.gauge_scale(normals, offsets, task, origin)
-    return 0.0 if k < qhull.FC_TOLERANCE else k
+# --------------------------------------------------------------------------------------------
+# workspace: one set of arrays per batch, reused by every grasp
+
+
+class _Work(NamedTuple):
+    VX: np.ndarray  # (cap_v, 6) vertex coordinates
+    FV: np.ndarray  # (cap_f, 6) vertex ids of each facet
+    FNB: np.ndarray  # (cap_f, 6) neighbour across the ridge opposite each vertex slot
+    FN: np.ndarray  # (cap_f, 6) outward unit normals
+    FO: np.ndarray  # (cap_f,) offsets n·v
+    FAR: np.ndarray  # (cap_f,) 5-volume of the facet simplex
+    FLAG: np.ndarray  # (cap_f,) bit 1 alive, bit 2 certified
+    MARK: np.ndarray  # (cap_f,) visibility stamp: +stamp visible, -stamp not visible
+    FREE: np.ndarray  # (cap_f,) free facet slots (stack)
+    HK: np.ndarray  # (cap_h,) heap keys
+    HV: np.ndarray  # (cap_h,) heap facet ids
+    IW: np.ndarray  # (cap_f, 8) int scratch: visible list, horizon triples, new facets
+    HOR: np.ndarray  # (cap_f, 6) new facet built on each horizon ridge (visible facet, slot)
+    # int64 scalars: 0 vertices, 1 facet high-water, 2 free slots, 3 heap size, 4 stamp,
+    # then statistics: 5 expansions, 6 facets created, 7 planes recomputed by QR
+    STATE: np.ndarray
+    C0: np.ndarray  # (7,) interior point and its inradius
+    SD: np.ndarray  # (6, 5) scratch of the plane computation
+    SV: np.ndarray  # (5, 6) Householder vectors
+    SY: np.ndarray  # (6,) normal
+
+
+def _workspace(cap_v: int = 2048, cap_f: int = 16384) -> _Work:
+    cap_h = 4 * cap_f
+    return _Work(
+        VX=np.zeros((cap_v, 6)),
+        FV=np.zeros((cap_f, 6), np.int64),
+        FNB=np.zeros((cap_f, 6), np.int64),
+        FN=np.zeros((cap_f, 6)),
+        FO=np.zeros(cap_f),
+        FAR=np.zeros(cap_f),
+        FLAG=np.zeros(cap_f, np.int64),
+        MARK=np.zeros(cap_f, np.int64),
+        FREE=np.zeros(cap_f, np.int64),
+        HK=np.zeros(cap_h),
+        HV=np.zeros(cap_h, np.int64),
+        IW=np.zeros((cap_f, 8), np.int64),
+        HOR=np.zeros((cap_f, 6), np.int64),
+        STATE=np.zeros(8, np.int64),
+        C0=np.zeros(7),
+        SD=np.zeros((6, 5)),
+        SV=np.zeros((5, 6)),
+        SY=np.zeros(6),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# heap of (offset, facet) with lazy deletion
+
+
+@_inline
+def _heap_push(HK, HV, ST, key, val):  # type: ignore[no-untyped-def]
+    n = ST[3]
+    if n >= len(HK):
+        return False
+    HK[n] = key
+    HV[n] = val
+    while n > 0:
+        parent = (n - 1) >> 1
+        if HK[parent] <= HK[n]:
+            break
+        HK[parent], HK[n] = HK[n], HK[parent]
+        HV[parent], HV[n] = HV[n], HV[parent]
+        n = parent
+    ST[3] += 1
+    return True
+
+
+@_inline
+def _heap_pop(HK, HV, ST):  # type: ignore[no-untyped-def]
+    n = ST[3] - 1
+    top = HV[0]
+    key = HK[0]
+    HK[0] = HK[n]
+    HV[0] = HV[n]
+    ST[3] = n
+    i = 0
+    while True:
+        a = 2 * i + 1
+        if a >= n:
+            break
+        b = a + 1
+        c = b if (b < n and HK[b] < HK[a]) else a
+        if HK[i] <= HK[c]:
+            break
+        HK[i], HK[c] = HK[c], HK[i]
+        HV[i], HV[c] = HV[c], HV[i]
+        i = c
+    return key, top
+
+
+# --------------------------------------------------------------------------------------------
+# geometry
+
+
+@_inline
+def _support(W, groups, d, q):  # type: ignore[no-untyped-def]
+    """Support value along ``d`` and its point ``q`` (L1: max over rows; groups > 1: Minkowski)."""
+    M = W.shape[0]
+    if groups == 1:
+        best = -np.inf
+        arg = 0
+        for i in range(M):
+            s = 0.0
+            for r in range(6):
+                s += W[i, r] * d[r]
+            if s > best:
+                best = s
+                arg = i
+        for r in range(6):
+            q[r] = W[arg, r]
+        return best
+    P = M // groups
+    total = 0.0
+    for r in range(6):
+        q[r] = 0.0
+    for g in range(groups):
+        best = 0.0  # the per-contact set contains the origin
+        arg = -1
+        for i in range(g * P, (g + 1) * P):
+            s = 0.0
+            for r in range(6):
+                s += W[i, r] * d[r]
+            if s > best:
+                best = s
+                arg = i
+        if arg >= 0:
+            total += best
+            for r in range(6):
+                q[r] += W[arg, r]
+    return total
+
+
+@_jit
+def _plane(ws_VX, ws_FV, ws_FN, ws_FO, ws_FAR, C0, f, SD, SV, SY):  # type: ignore[no-untyped-def]
+    """Plane of facet ``f`` from its 6 vertices (Householder QR); False when degenerate."""
+    # scratch buffers are passed in: an allocation costs as much as the arithmetic here
+    D = SD
+    V = SV
+    y = SY
+    v0 = ws_FV[f, 0]
+    for j in range(5):
+        vj = ws_FV[f, j + 1]
+        for r in range(6):
+            D[r, j] = ws_VX[vj, r] - ws_VX[v0, r]
+    det = 1.0
+    for k in range(5):
+        s = 0.0
+        for r in range(k, 6):
+            s += D[r, k] * D[r, k]
+        nrm = math.sqrt(s)
+        if nrm == 0.0:
+            return False
+        alpha = -nrm if D[k, k] >= 0.0 else nrm
+        for r in range(k, 6):
+            V[k, r] = D[r, k]
+        V[k, k] -= alpha
+        vn = 0.0
+        for r in range(k, 6):
+            vn += V[k, r] * V[k, r]
+        vn = math.sqrt(vn)
+        for r in range(k, 6):
+            V[k, r] /= vn
+        for j in range(k + 1, 5):
+            dot = 0.0
+            for r in range(k, 6):
+                dot += V[k, r] * D[r, j]
+            for r in range(k, 6):
+                D[r, j] -= 2.0 * dot * V[k, r]
+        det *= nrm
+    for r in range(5):
+        y[r] = 0.0
+    y[5] = 1.0
+    for k in range(4, -1, -1):
+        dot = 0.0
+        for r in range(k, 6):
+            dot += V[k, r] * y[r]
+        for r in range(k, 6):
+            y[r] -= 2.0 * dot * V[k, r]
+    side = 0.0
+    for r in range(6):
+        side += y[r] * (C0[r] - ws_VX[v0, r])
+    if side > 0.0:
+        for r in range(6):
+            y[r] = -y[r]
+        side = -side
+    o = 0.0
+    for r in range(6):
+        ws_FN[f, r] = y[r]
+        o += y[r] * ws_VX[v0, r]
+    ws_FO[f] = o
+    ws_FAR[f] = det / 120.0
+    # every facet plane of a polytope containing the start simplex keeps at least that simplex's
+    # inradius from its centroid; much less means the plane is numerically wrong
+    return -side > 0.5 * C0[6]
+
+
+@_inline
+def _dist(FN, FO, f, x):  # type: ignore[no-untyped-def]
+    s = -FO[f]
+    for r in range(6):
+        s += FN[f, r] * x[r]
+    return s
+
+
+@_inline
+def _alloc_facet(ST, FREE, FLAG):  # type: ignore[no-untyped-def]
+    if ST[2] > 0:
+        ST[2] -= 1
+        f = FREE[ST[2]]
+    else:
+        f = ST[1]
+        if f >= len(FLAG):
+            return -1
+        ST[1] += 1
+    FLAG[f] = 1
+    return f
+
+
+@_jit
+def _init_simplex(
+    P, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST, C0, SD, SV, SY, scale
+):  # type: ignore[no-untyped-def]
+    """Start polytope from 7 affinely independent rows of ``P`` (greedy spread). FLAT if none."""
+    n = P.shape[0]
+    if n < 7:
+        return FLAT
+    ST[0] = 0
+    ST[1] = 0
+    ST[2] = 0
+    ST[3] = 0
+    a = first
+    if a < 0:
+        best = -1.0
+        for i in range(n):
+            s = 0.0
+            for r in range(6):
+                s += P[i, r] * P[i, r]
+            if s > best:
+                best = s
+                a = i
+    Q = np.zeros((6, 6))
+    sel = np.empty(7, np.int64)
+    sel[0] = a
+    res = np.empty(6)
+    for step in range(1, 7):
+        bd = -1.0
+        bi = -1
+        for i in range(n):
+            for r in range(6):
+                res[r] = P[i, r] - P[a, r]
+            for b in range(step - 1):
+                dot = 0.0
+                for r in range(6):
+                    dot += Q[b, r] * res[r]
+                for r in range(6):
+                    res[r] -= dot * Q[b, r]
+            s = 0.0
+            for r in range(6):
+                s += res[r] * res[r]
+            if s > bd:
+                bd = s
+                bi = i
+        if math.sqrt(bd) <= RANK_TOLERANCE * scale:
+            return FLAT
+        sel[step] = bi
+        for r in range(6):
+            res[r] = P[bi, r] - P[a, r]
+        for _ in range(2):  # Gram–Schmidt twice keeps the basis orthogonal
+            for b in range(step - 1):
+                dot = 0.0
+                for r in range(6):
+                    dot += Q[b, r] * res[r]
+                for r in range(6):
+                    res[r] -= dot * Q[b, r]
+        nrm = 0.0
+        for r in range(6):
+            nrm += res[r] * res[r]
+        nrm = math.sqrt(nrm)
+        for r in range(6):
+            Q[step - 1, r] = res[r] / nrm
+    for r in range(6):
+        C0[r] = 0.0
+    for j in range(7):
+        for r in range(6):
+            VX[j, r] = P[sel[j], r]
+            C0[r] += P[sel[j], r] / 7.0
+    ST[0] = 7
+    C0[6] = 0.0  # no inradius yet: accept the first planes, then measure
+    for i in range(7):
+        f = _alloc_facet(ST, FREE, FLAG)
+        s = 0
+        for j in range(7):
+            if j != i:
+                FV[f, s] = j
+                FNB[f, s] = j  # facet j is the one opposite vertex j
+                s += 1
+        if not _plane(VX, FV, FN, FO, FAR, C0, f, SD, SV, SY):
+            return FLAT
+    r0 = np.inf
+    for f in range(7):
+        d = -_dist(FN, FO, f, C0)
+        if d < r0:
+            r0 = d
+    if r0 <= RANK_TOLERANCE * scale:
+        return FLAT
+    C0[6] = r0
+    for f in range(7):
+        _heap_push(HK, HV, ST, FO[f], f)
+    return OK
+
+
+@_jit
+def _expand(
+    f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY,
+    scale,
+):  # type: ignore[no-untyped-def]
+    """Add point ``q`` (beyond facet ``f``): delete visible facets, cone the horizon to ``q``."""
+    vq = ST[0]
+    if vq >= VX.shape[0]:
+        return FAILED
+    for r in range(6):
+        VX[vq, r] = q[r]
+    ST[0] += 1
+    ST[4] += 1
+    stamp = ST[4]
+    vis_tol = 0.5 * TOLERANCE * scale
+    cap = IW.shape[0]
+    # IW[:, 0] visible stack/list; IW[:, 1:4] horizon (g, s, h); IW[:, 4] new facets
+    nvis = 1
+    IW[0, 0] = f
+    MARK[f] = stamp
+    nhor = 0
+    head = 0
+    while head < nvis:
+        g = IW[head, 0]
+        head += 1
+        for s in range(6):
+            h = FNB[g, s]
+            if MARK[h] == stamp:
+                continue
+            if MARK[h] == -stamp:
+                d = -np.inf
+            else:
+                # helpers with array arguments are written out in this loop: numba would
+                # reference-count every array argument of every call (atomic operations)
+                d = -FO[h]
+                for r in range(6):
+                    d += FN[h, r] * q[r]
+            if d > vis_tol:
+                MARK[h] = stamp
+                if nvis >= cap:
+                    return FAILED
+                IW[nvis, 0] = h
+                nvis += 1
+            else:
+                MARK[h] = -stamp
+                if nhor >= cap:
+                    return FAILED
+                IW[nhor, 1] = g
+                IW[nhor, 2] = s
+                IW[nhor, 3] = h
+                nhor += 1
+    ST[5] += 1
+    ST[6] += nhor
+    conv_tol = 1e-9 * scale
+    for e in range(nhor):
+        g = IW[e, 1]
+        s = IW[e, 2]
+        h = IW[e, 3]
+        if ST[2] > 0:
+            ST[2] -= 1
+            nf = FREE[ST[2]]
+        else:
+            nf = ST[1]
+            if nf >= FLAG.shape[0]:
+                return FAILED
+            ST[1] += 1
+        FLAG[nf] = 1
+        IW[e, 4] = nf
+        HOR[g, s] = nf
+        for x in range(6):
+            FV[nf, x] = FV[g, x]
+            FNB[nf, x] = -1
+        FV[nf, s] = vq
+        FNB[nf, s] = h
+        t = -1
+        for x in range(6):
+            if FNB[h, x] == g:
+                t = x
+        if t < 0:
+            return FAILED
+        FNB[h, t] = nf
+        # the plane through the ridge and q: normals of hyperplanes through a ridge span the
+        # 2-D space of n_g and n_h, and the one through q is a n_h − b n_g with a, b the
+        # distances of q from both planes (some 60 flops instead of a QR of the vertices)
+        a = -FO[g]
+        b = -FO[h]
+        for r in range(6):
+            a += FN[g, r] * q[r]
+            b += FN[h, r] * q[r]
+        nn = 0.0
+        for r in range(6):
+            v = a * FN[h, r] - b * FN[g, r]
+            FN[nf, r] = v
+            nn += v * v
+        nn = math.sqrt(nn)
+        good = nn > 0.0
+        if good:
+            o = 0.0
+            side = 0.0
+            for r in range(6):
+                FN[nf, r] /= nn
+                o += FN[nf, r] * q[r]
+                side += FN[nf, r] * C0[r]
+            FO[nf] = o
+            FAR[nf] = -1.0  # the facet's 5-volume, computed only if the volume is asked for
+            err = 0.0
+            for x in range(6):
+                d = -o
+                vx = FV[nf, x]
+                for r in range(6):
+                    d += FN[nf, r] * VX[vx, r]
+                err = max(err, abs(d))
+            good = err <= 1e-13 * scale and o - side > 0.5 * C0[6]
+        if not good:
+            ST[7] += 1
+            if not _plane(VX, FV, FN, FO, FAR, C0, nf, SD, SV, SY):
+                return FAILED
+        # local convexity: both old facets' far vertices stay behind the new plane
+        dg = -FO[nf]
+        dh = -FO[nf]
+        vg = FV[g, s]
+        vh = FV[h, t]
+        for r in range(6):
+            dg += FN[nf, r] * VX[vg, r]
+            dh += FN[nf, r] * VX[vh, r]
+        if dg > conv_tol or dh > conv_tol:
+            return FAILED
+    # link the new facets to each other: the neighbour of new facet (g, s) across the face
+    # without vertex r_u is found by turning around the 3-face S = ridge − r_u through the visible
+    # facets until the other horizon ridge containing S (the facets around S form a cycle)
+    for e in range(nhor):
+        g = IW[e, 1]
+        s = IW[e, 2]
+        nf = IW[e, 4]
+        for u in range(6):
+            if u == s or FNB[nf, u] >= 0:
+                continue
+            cur = g
+            slot = u
+            w = FV[g, s]
+            found = False
+            for _ in range(256):
+                nxt = FNB[cur, slot]
+                if MARK[nxt] != stamp:
+                    nf2 = HOR[cur, slot]
+                    sw = -1
+                    for x in range(6):
+                        if FV[cur, x] == w:
+                            sw = x
+                    if sw < 0 or FNB[nf2, sw] >= 0 and FNB[nf2, sw] != nf:
+                        return FAILED
+                    FNB[nf, u] = nf2
+                    FNB[nf2, sw] = nf
+                    found = True
+                    break
+                sw = -1
+                z = -1
+                for x in range(6):
+                    v = FV[nxt, x]
+                    if v == w:
+                        sw = x
+                        continue
+                    in_s = False
+                    for y in range(6):
+                        if y != s and y != u and FV[g, y] == v:
+                            in_s = True
+                    if not in_s:
+                        z = v
+                if sw < 0 or z < 0:
+                    return FAILED
+                cur = nxt
+                slot = sw
+                w = z
+            if not found:
+                return FAILED
+    for e in range(nvis):
+        g = IW[e, 0]
+        FLAG[g] = 0
+        FREE[ST[2]] = g
+        ST[2] += 1
+    for e in range(nhor):
+        nf = IW[e, 4]
+        n = ST[3]
+        if n >= HK.shape[0]:
+            return FAILED
+        HK[n] = FO[nf]
+        HV[n] = nf
+        while n > 0:
+            parent = (n - 1) >> 1
+            if HK[parent] <= HK[n]:
+                break
+            HK[parent], HK[n] = HK[n], HK[parent]
+            HV[parent], HV[n] = HV[n], HV[parent]
+            n = parent
+        ST[3] += 1
+    return OK
+
+
+@_jit
+def _fw_separates(W, scale):  # type: ignore[no-untyped-def]
+    """Frank–Wolfe toward the nearest hull point; True when an iterate separates the origin."""
+    M = W.shape[0]
+    x = np.zeros(6)
+    best = np.inf
+    for i in range(M):
+        s = 0.0
+        for r in range(6):
+            s += W[i, r] * W[i, r]
+        if s < best:
+            best = s
+            for r in range(6):
+                x[r] = W[i, r]
+    for _ in range(FW_ITERATIONS):
+        xx = 0.0
+        for r in range(6):
+            xx += x[r] * x[r]
+        lo = np.inf
+        arg = 0
+        for i in range(M):
+            s = 0.0
+            for r in range(6):
+                s += W[i, r] * x[r]
+            if s < lo:
+                lo = s
+                arg = i
+        if lo > 1e-14 * scale * math.sqrt(xx):
+            return True
+        gap = xx - lo
+        dd = 0.0
+        for r in range(6):
+            dd += (x[r] - W[arg, r]) ** 2
+        if dd <= 0.0 or gap <= 1e-15 * scale * scale:
+            return False
+        gamma = min(1.0, gap / dd)
+        for r in range(6):
+            x[r] += gamma * (W[arg, r] - x[r])
+    return False
+
+
+# --------------------------------------------------------------------------------------------
+# queries on a built polytope
+
+
+@_jit
+def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY = ws_all
+    q = np.empty(6)
+    tol = TOLERANCE * scale
+    while ST[3] > 0:
+        key, f = _heap_pop(HK, HV, ST)
+        if FLAG[f] == 0 or key != FO[f]:
+            continue  # a deleted facet, or a stale entry of a reused slot
+        if FLAG[f] & 2:
+            return OK, FO[f]
+        h = _support(W, groups, FN[f], q)
+        if h - FO[f] <= tol:
+            FLAG[f] |= 2
+            return OK, FO[f]
+        st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR,
+                     ST, C0, SD, SV, SY, scale)  # fmt: skip
+        if st != OK:
+            return st, 0.0
+    return FAILED, 0.0
+
+
+@_jit
+def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY = ws_all
+    q = np.empty(6)
+    tol = TOLERANCE * scale
+    # facets certified or popped earlier are not in the heap any more: push every live one
+    ST[3] = 0
+    for f in range(ST[1]):
+        if FLAG[f] == 1 and not _heap_push(HK, HV, ST, FO[f], f):
+            return FAILED, 0.0
+    while ST[3] > 0:
+        key, f = _heap_pop(HK, HV, ST)
+        if FLAG[f] != 1 or key != FO[f]:
+            continue
+        h = _support(W, 1, FN[f], q)
+        if h - FO[f] <= tol:
+            FLAG[f] |= 2
+            continue
+        st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR,
+                     ST, C0, SD, SV, SY, scale)  # fmt: skip
+        if st != OK:
+            return st, 0.0
+    vol = 0.0
+    for f in range(ST[1]):
+        if FLAG[f] != 0:
+            if FAR[f] < 0.0 and not _plane(VX, FV, FN, FO, FAR, C0, f, SD, SV, SY):
+                return FAILED, 0.0
+            vol += -_dist(FN, FO, f, C0) * FAR[f] / 6.0
+    return OK, vol
+
+
+@_jit
+def _task_phase(W, task, ws_all, scale):  # type: ignore[no-untyped-def]
+    """Largest k with k·t inside the hull for every row t; the origin must be in the polytope."""
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY = ws_all
+    q = np.empty(6)
+    tol = TOLERANCE * scale
+    kmin = np.inf
+    for j in range(task.shape[0]):
+        while True:
+            best = np.inf
+            bf = -1
+            for f in range(ST[1]):
+                if FLAG[f] == 0:
+                    continue
+                nt = 0.0
+                for r in range(6):
+                    nt += FN[f, r] * task[j, r]
+                if nt > 0.0:
+                    ratio = max(FO[f], 0.0) / nt
+                    if ratio < best:
+                        best = ratio
+                        bf = f
+            if bf < 0:
+                break  # a zero task row
+            if FLAG[bf] & 2:
+                break
+            h = _support(W, 1, FN[bf], q)
+            if h - FO[bf] <= tol:
+                FLAG[bf] |= 2
+                break
+            st = _expand(bf, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR,
+                         ST, C0, SD, SV, SY, scale)  # fmt: skip
+            if st != OK:
+                return st, 0.0
+        if best < kmin:
+            kmin = best
+    return OK, kmin
+
+
+@_jit
+def _scale(W):  # type: ignore[no-untyped-def]
+    s = 0.0
+    for i in range(W.shape[0]):
+        t = 0.0
+        for r in range(6):
+            t += W[i, r] * W[i, r]
+        s = max(s, t)
+    return math.sqrt(s)
+
+
+@_jit
+def _solve_batch(
+    W, groups, want_eps, want_vol, task, want_task, out, ws_all
+):  # type: ignore[no-untyped-def]
+    """Fill ``out (N, 4)`` with ε, volume, task scale and a fallback flag for every grasp."""
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY = ws_all
+    N, M = W.shape[0], W.shape[1]
+    Pz = np.zeros((M + 1, 6))
+    if groups > 1:
+        want_vol = False
+        want_task = False
+    for i in range(N):
+        Wi = W[i]
+        scale = _scale(Wi)
+        out[i, 3] = 0.0
+        fc = False
+        built = False
+        flat = False
+        eps = 0.0
+        if scale == 0.0:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+            out[i, 2] = 0.0
+            continue
+        separated = _fw_separates(Wi, scale)
+        if not separated and (want_eps or want_task):
+            if groups > 1:
+                for a in range(M):
+                    for r in range(6):
+                        Pz[a, r] = Wi[a, r]
+                for r in range(6):
+                    Pz[M, r] = 0.0
+                st = _init_simplex(Pz, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                                   C0, SD, SV, SY, scale)  # fmt: skip
+            else:
+                st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                                   C0, SD, SV, SY, scale)  # fmt: skip
+            if st == FAILED:
+                out[i, 3] = 1.0
+                continue
+            built = st == OK
+            flat = st == FLAT
+            if built:
+                st, eps = _eps_phase(Wi, groups, ws_all, scale)
+                if st != OK:
+                    out[i, 3] = 1.0
+                    continue
+                fc = eps > FC_TOLERANCE * scale
+        out[i, 0] = eps if fc else 0.0
+        if want_vol:
+            if not built and not flat:
+                st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                                   C0, SD, SV, SY, scale)  # fmt: skip
+                if st == FAILED:
+                    out[i, 3] = 1.0
+                    continue
+                built = st == OK
+                flat = st == FLAT
+            vol = 0.0
+            if built:
+                st, vol = _volume_phase(Wi, ws_all, scale)
+                if st != OK:
+                    out[i, 3] = 1.0
+                    continue
+            out[i, 1] = vol
+        if want_task:
+            k = 0.0
+            if fc:
+                st, k = _task_phase(Wi, task, ws_all, scale)
+            else:
+                # conv(W ∪ {0}): the origin first, so it is a vertex of every polytope built
+                for a in range(M):
+                    for r in range(6):
+                        Pz[a, r] = Wi[a, r]
+                for r in range(6):
+                    Pz[M, r] = 0.0
+                st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                                   C0, SD, SV, SY, scale)  # fmt: skip
+                if st == OK:
+                    st, k = _task_phase(Pz, task, ws_all, scale)
+                elif st == FLAT:
+                    st = OK
+                    k = 0.0
+            if st != OK:
+                out[i, 3] = 1.0
+                continue
+            out[i, 2] = 0.0 if k < FC_TOLERANCE else k
+
+
+def _fallback(
+    Wi: FloatArray, groups: int, eps: bool, volume: bool, task: FloatArray | None
+) -> tuple[float, float, float]:
+    e = v = t = math.nan
+    if eps:
+        e = qhull.qhull_ferrari_canny(Wi) if groups == 1 else qhull.qhull_ferrari_canny_linf(Wi, groups)
+    if volume:
+        v = qhull.qhull_volume(Wi)
+    if task is not None:
+        t = qhull.qhull_task_metric(Wi, task)
+    return e, v, t
 
 
 def solve(
@@ -36,23 +825,30 @@ def solve(
     eps: bool = False,
     volume: bool = False,
     task: FloatArray | None = None,
-    task_origin: FloatArray | None = None,
     groups: int = 1,
+    capacity: tuple[int, int] = (2048, 16384),
 ) -> HullResult:
-    """ε, volume and task scale of each grasp of ``W (N, M, 6)``."""
+    """ε, volume and task scale of every grasp of ``W (N, M, 6)`` (C-contiguous float64).
+
+    ``groups > 1`` selects the L∞ ε (``M`` split into that many contacts); volume and task are
+    L1 only. ``capacity`` bounds the vertices and facets of one grasp's polytope. Grasps the
+    kernel flags (inconsistency or exhausted capacity) are recomputed with Qhull and reported in
+    ``fallback``.
+    """
+    W = np.ascontiguousarray(W, dtype=np.float64)
     N = len(W)
-    out_eps = np.full(N, np.nan)
-    out_vol = np.full(N, np.nan)
-    out_task = np.full(N, np.nan)
-    for i in range(N):
-        if eps:
-            out_eps[i] = (
-                qhull.qhull_ferrari_canny(W[i])
-                if groups == 1
-                else qhull.qhull_ferrari_canny_linf(W[i], groups)
-            )
-        if volume:
-            out_vol[i] = qhull.qhull_volume(W[i])
-        if task is not None:
-            out_task[i] = _task_one(W[i], task, task_origin)
-    return HullResult(out_eps, out_vol, out_task)
+    out = np.zeros((N, 4))
+    T = np.zeros((1, 6)) if task is None else np.ascontiguousarray(task, dtype=np.float64)
+    if N:
+        _solve_batch(W, int(groups), bool(eps), bool(volume), T, task is not None, out,
+                     tuple(_workspace(*capacity)))  # fmt: skip
+    failed = out[:, 3] > 0
+    for i in np.flatnonzero(failed):
+        out[i, :3] = _fallback(W[i], groups, eps, volume and groups == 1, task)
+    nan = np.full(N, np.nan)
+    return HullResult(
+        eps=out[:, 0].copy() if eps else nan,
+        volume=out[:, 1].copy() if volume and groups == 1 else nan.copy(),
+        task=out[:, 2].copy() if task is not None and groups == 1 else nan.copy(),
+        fallback=failed,
+    )

@@ -110,11 +110,16 @@ def withstood_acceleration(
     if not (np.isfinite(mass) and mass > 0 and np.isfinite(max_force) and max_force > 0):
         raise ConfigError("mass", "mass [kg] and max_force [N] must be finite and > 0")
     g = np.asarray(gravity, dtype=float)
-    origin = np.zeros(6)
-    origin[:3] = -mass * g / max_force
+    if g.shape != (3,) or not np.isfinite(g).all():
+        raise ConfigError("gravity", f"expected a finite (3,) vector [m/s²], got {g.shape}")
+    hold = np.zeros(6)
+    hold[:3] = -mass * g / max_force  # the weight per newton of force budget
+    # rays from the weight point: translate conv(W ∪ {0}) so that point is the origin
+    shifted = np.concatenate([arr, np.zeros((len(arr), 1, 6))], axis=1) - hold
     rays = np.zeros((14, 6))
     rays[:, :3] = task_directions()
-    length = hull.solve(arr, task=rays, task_origin=origin).task
+    res = hull.solve(shifted, eps=True, task=rays)
+    length = np.where(res.eps > 0.0, res.task, 0.0)
     return length * max_force / mass
 
 
