@@ -104,10 +104,12 @@ def bench_save_load(n: int, folder: Path, repeat: int = 5) -> dict[str, float]:
     return out
 
 
-def bench_precompute(folder: Path, jobs: int) -> dict[str, float]:
+def bench_precompute(folder: Path, jobs: int, resolution: float) -> dict[str, float]:
+    """One ``graspkit precompute`` process over every bundled object (wall time includes the
+    interpreter start, imports and, per worker, the first quality call)."""
     objects = list_objects()
     cmd = [sys.executable, "-m", "graspkit", "precompute", *objects, "--out", str(folder / f"j{jobs}"),
-           "--jobs", str(jobs), "--json"]  # fmt: skip
+           "--jobs", str(jobs), "--resolution", str(resolution), "--json"]  # fmt: skip
     t = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t
@@ -115,8 +117,9 @@ def bench_precompute(folder: Path, jobs: int) -> dict[str, float]:
         raise RuntimeError(f"precompute exited {proc.returncode}: {proc.stderr[-2000:]}")
     summary = json.loads(proc.stdout)
     done = len(objects) - summary["failed"]
+    work = sum(r["seconds"] or 0.0 for r in summary["objects"])
     return {"objects": len(objects), "wall_s": wall, "objects_per_min": 60 * done / wall,
-            "failed": summary["failed"]}  # fmt: skip
+            "work_s": work, "failed": summary["failed"]}  # fmt: skip
 
 
 def main() -> int:
@@ -138,13 +141,15 @@ def main() -> int:
         print(f"  top(100)                 {1e3 * r['top_100_s']:8.1f} ms")
         print(f"  transformed(T)           {1e3 * r['transformed_s']:8.1f} ms")
         if not args.skip_precompute:
-            bench_precompute(folder, 1)  # warm-up: numba's on-disk JIT cache, imports
-            one = bench_precompute(folder, 1)
-            two = bench_precompute(folder, 2)
-            for jobs, p in ((1, one), (2, two)):
-                print(f"precompute {p['objects']} bundled objects --jobs {jobs}: {p['wall_s']:.2f} s wall, "
-                      f"{p['objects_per_min']:.1f} objects/min (failed {p['failed']})")  # fmt: skip
-            print(f"  --jobs 2 / --jobs 1 throughput: {two['objects_per_min'] / one['objects_per_min']:.2f}x")
+            bench_precompute(folder, 1, 0.015)  # warm-up: numba's on-disk JIT cache, imports
+            for resolution in (0.015, 0.005):
+                runs = {jobs: bench_precompute(folder, jobs, resolution) for jobs in (1, 2)}
+                for jobs, p in runs.items():
+                    print(f"precompute {p['objects']} bundled objects at {1e3 * resolution:.0f} mm, --jobs {jobs}: "
+                          f"{p['wall_s']:.2f} s wall, {p['objects_per_min']:.1f} objects/min, "
+                          f"{p['work_s']:.2f} s of per-object work (failed {p['failed']})")  # fmt: skip
+                ratio = runs[2]["objects_per_min"] / runs[1]["objects_per_min"]
+                print(f"  --jobs 2 / --jobs 1 throughput at {1e3 * resolution:.0f} mm: {ratio:.2f}x")
     return 0
 
 
