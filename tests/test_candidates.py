@@ -169,3 +169,29 @@ def test_bad_settings_are_refused() -> None:
     for kw in ({"mu": -0.1}, {"n_roll": 0}, {"clearance": -1.0}, {"probe_spacing": 0.0}):
         with pytest.raises(ConfigError):
             generate_candidates(m, pairs, g, **kw)
+
+
+@pytest.mark.parametrize("gripper", ["strong", "parallel"])
+def test_both_crawler_tracks_can_be_grasped_from_above(gripper: str) -> None:
+    m = load_mesh("crawler")
+    cands = generate_candidates(m, generate_contacts(m, 0.015), load_gripper(gripper))
+    down = cands.T_object_tcp[:, 2, 2] < -0.9  # approach axis pointing down
+    x = cands.T_object_tcp[down, 0, 3]
+    assert np.any(x > 0.08) and np.any(x < -0.08)  # TCP on the right and on the left track
+
+
+def test_translating_the_mesh_translates_the_candidates() -> None:
+    import trimesh
+
+    from graspkit.mesh import mesh_from_trimesh
+
+    m, g = load_mesh("mug"), load_gripper("strong")
+    tm = m.trimesh.copy()
+    tm.apply_translation([0.3, -0.2, 0.7])
+    moved = mesh_from_trimesh(trimesh.Trimesh(tm.vertices, tm.faces, process=False), "mug")
+    a = generate_candidates(m, generate_contacts(m, 0.015), g)
+    b = generate_candidates(moved, generate_contacts(moved, 0.015), g)
+    assert a.stats == b.stats
+    np.testing.assert_allclose(b.T_object_tcp[:, :3, :3], a.T_object_tcp[:, :3, :3], atol=1e-9)
+    np.testing.assert_allclose(b.T_object_tcp[:, :3, 3], a.T_object_tcp[:, :3, 3] + [0.3, -0.2, 0.7],
+                               atol=1e-6)
