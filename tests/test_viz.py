@@ -282,15 +282,45 @@ def make_recording(robot, n: int = 31, duration: float = 1.0) -> SimRecording:
                         event_times=np.array([0.5]), event_names=("grasped",))
 
 
-def test_recording_round_trips_through_an_npz_file(tmp_path, robot) -> None:
-    rec = make_recording(robot)
+def save_simulator_record(path: Path, robot, recs: list[SimRecording]) -> None:
+    """A file laid out like ``graspkit.simulator.save_record``: episodes concatenated."""
+    cat = lambda f: np.concatenate([f(r) for r in recs])  # noqa: E731
+    np.savez(
+        path, time=cat(lambda r: r.times), q=cat(lambda r: r.q), T_world_body=cat(lambda r: r.T_world_body),
+        T_world_object=cat(lambda r: r.T_world_object),
+        T_body_object_estimate=cat(lambda r: r.T_body_object_estimate),
+        phase=np.array([p for r in recs for p in r.phases]),
+        episode=np.concatenate([np.full(len(r.times), i) for i, r in enumerate(recs)]),
+        event_t=cat(lambda r: r.event_times),
+        event_episode=np.concatenate([np.full(len(r.event_times), i) for i, r in enumerate(recs)]),
+        event_reason=np.array([n for r in recs for n in r.event_names]),
+        robot=np.asarray(robot.name), object=np.asarray("crawler"),
+    )  # fmt: skip
+
+
+def with_estimates(rec: SimRecording, first: int, phase: str) -> SimRecording:
+    est = np.full((len(rec.times), 4, 4), np.nan)
+    est[first:] = np.linalg.inv(rec.T_world_body[first:]) @ rec.T_world_object[first:]
+    est[first:, 0, 3] += 0.01  # the estimate is 1 cm off along body x
+    return SimRecording(times=rec.times, q=rec.q, T_world_body=rec.T_world_body, T_world_object=rec.T_world_object,
+                        T_body_object_estimate=est, phases=(phase,) * len(rec.times),
+                        event_times=rec.event_times, event_names=rec.event_names)
+
+
+def test_simulator_record_file_is_read_one_episode_at_a_time(tmp_path, robot) -> None:
+    a = with_estimates(make_recording(robot, n=31), 5, "approach")
+    b = with_estimates(make_recording(robot, n=11, duration=0.5), 0, "close_in")
     path = tmp_path / "out.npz"
-    np.savez(path, times=rec.times, q=rec.q, T_world_body=rec.T_world_body,
-             T_world_object=rec.T_world_object, event_times=rec.event_times,
-             event_names=np.array(rec.event_names))
-    back = load_recording(path)
-    assert np.array_equal(back.q, rec.q) and back.event_names == ("grasped",)
-    assert not back.q.flags.writeable
+    save_simulator_record(path, robot, [a, b])
+    back = load_recording(path, 1)
+    assert back.episode == 1 and len(back.times) == 11 and back.phases == ("close_in",) * 11
+    assert back.robot_name == robot.name and back.object_name == "crawler"
+    assert np.array_equal(back.q, b.q) and not back.q.flags.writeable
+    first = load_recording(path)
+    assert first.event_names == ("grasped",) and np.allclose(first.event_times, [0.5])
+    assert np.isnan(first.T_body_object_estimate[:5]).all()
+    with pytest.raises(ConfigError, match=r"has episodes \[0, 1\], not 2"):
+        load_recording(path, 2)
 
 
 def test_recording_without_a_key_names_the_keys_it_has(tmp_path) -> None:
@@ -298,6 +328,24 @@ def test_recording_without_a_key_names_the_keys_it_has(tmp_path) -> None:
     np.savez(path, times=np.arange(3.0), q=np.zeros((3, 2)))
     with pytest.raises(ConfigError, match=r"missing keys \['T_world_body', 'T_world_object'\]"):
         load_recording(path)
+
+
+def test_estimate_ghost_follows_the_latest_estimate_and_the_true_pose_before_it(robot, crawler) -> None:
+    scene = Scene()
+    scene.add_robot(robot)
+    scene.add_object(crawler)
+    rec = with_estimates(make_recording(robot, n=31, duration=1.0), 6, "approach")
+    animate(scene, rec, fps=30, estimate_mesh=crawler)
+    commands = decode_page(scene.static_html())
+    assert "/meshcat/estimate/mesh" in by_path(commands, "set_object")
+    (anim,) = [c for c in commands if c["type"] == "set_animation"]
+    clips = {a["path"]: a["clip"] for a in anim["animations"]}
+    keys = {t["name"]: t for t in clips["/meshcat/estimate"]["tracks"]}[".position"]["keys"]
+    got = np.array([k["value"] for k in keys])
+    true = rec.T_world_object[:, :3, 3]
+    assert np.allclose(got[:6], true[:6])  # no estimate yet: the ghost sits on the object
+    body_x = rec.T_world_body[6:, :3, 0]
+    assert np.allclose(got[6:], true[6:] + 0.01 * body_x)
 
 
 def test_replay_animates_robot_geometry_and_object_at_the_recorded_poses(robot, crawler) -> None:

@@ -76,17 +76,25 @@ def test_robot_view_places_the_object_at_the_body_frame_pose(tmp_path) -> None:
     assert np.allclose(T[:2, 0], [np.cos(0.5), np.sin(0.5)])
 
 
-def test_replay_file_becomes_an_animation(tmp_path, capsys) -> None:
-    robot = load_robot("aerial_dual_arm_4dof")
+def test_replay_file_becomes_an_animation_of_the_recorded_robot(tmp_path, capsys) -> None:
+    robot = load_robot("aerial_dual_arm_6dof")  # not the default robot: the recording names it
     n = 16
-    times = np.linspace(0.0, 0.5, n)
     T = np.tile(np.eye(4), (n, 1, 1))
     rec = tmp_path / "out.npz"
-    np.savez(rec, times=times, q=np.tile(robot.home, (n, 1)), T_world_body=T, T_world_object=T)
+    np.savez(rec, time=np.linspace(0.0, 0.5, n), q=np.tile(robot.home, (n, 1)), T_world_body=T,
+             T_world_object=T, episode=np.zeros(n, int), event_t=np.array([0.25]),
+             event_episode=np.array([0]), event_reason=np.array(["pair_infeasible"]),
+             robot=np.asarray(robot.name), object=np.asarray("crawler"))
     code, commands, _ = view(tmp_path, "crawler", "--top", "0", "--sim", str(rec))
     assert code == 0
     assert sum(c["type"] == "set_animation" for c in commands) == 1
-    assert "replay: 0.50 s, 16 ticks, 16 keyframes" in capsys.readouterr().out
+    assert "/meshcat/robot/visuals/left_link_6_0" in by_path(commands, "set_object")
+    out = capsys.readouterr().out
+    assert "replay: episode 0, 0.50 s, 16 ticks, 16 keyframes, 1 events" in out
+    assert "0.25 s  pair_infeasible" in out
+    assert main(["view", "crawler", "--sim", str(rec), "--robot", "aerial_dual_arm_4dof",
+                 "--html", str(tmp_path / "x.html")]) == 2
+    assert "the recording is of 'aerial_dual_arm_6dof'" in capsys.readouterr().err
 
 
 def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys) -> None:

@@ -20,8 +20,9 @@ def add_parser(subparsers: Any) -> None:
         "page that opens offline in any browser.",
     )
     p.add_argument("db", metavar="DB", help="database file, or the short name of a bundled object")
-    p.add_argument("--robot", default="aerial_dual_arm_4dof",
-                   help="robot name or URDF path; 'none' for the object alone (default aerial_dual_arm_4dof)")
+    p.add_argument("--robot", default=None,
+                   help="robot name or URDF path; 'none' for the object alone (default: the --sim "
+                   "recording's robot, else aerial_dual_arm_4dof)")
     p.add_argument("--object-pose", nargs=6, type=float, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
                    default=None, help="object pose in the body frame [m, rad] (default: the planner's "
                    "default, below and in front of the shoulders; the origin without a robot)")
@@ -41,6 +42,7 @@ def add_parser(subparsers: Any) -> None:
                    help="plan grasps and show the best dual grasp with the robot at its IK solution")
     p.add_argument("--sim", type=Path, default=None, metavar="OUT.npz",
                    help="replay a recorded simulation (graspkit simulate --record) as an animation")
+    p.add_argument("--episode", type=int, default=0, help="episode of the --sim file to replay (default 0)")
     p.add_argument("--html", type=Path, default=None, metavar="OUT.html",
                    help="write a self-contained static page instead of starting a server")
     p.add_argument("--png", type=Path, default=None, metavar="OUT.png",
@@ -72,7 +74,14 @@ def run(args: argparse.Namespace) -> int:
     if args.top < 0:
         raise ConfigError("--top", f"must be >= 0, got {args.top}")
     db = GraspDatabase.load(resolve_database(args.db))
-    robot = None if args.robot.lower() == "none" else _load_robot(args.robot)
+    recording = None
+    if args.sim is not None:
+        from graspkit.viz.replay import load_recording
+
+        recording = load_recording(args.sim, args.episode)
+    robot_name = args.robot or (recording.robot_name if recording and recording.robot_name else None)
+    robot_name = robot_name or "aerial_dual_arm_4dof"
+    robot = None if robot_name.lower() == "none" else _load_robot(robot_name)
     if args.plan and robot is None:
         raise ConfigError("--plan", "planning needs a robot (drop --robot none)")
     pose = args.object_pose or (DEFAULT_OBJECT_POSE if robot is not None else (0.0,) * 6)
@@ -101,8 +110,8 @@ def run(args: argparse.Namespace) -> int:
               + (f", {info['rays']} rays" if args.rays else ""))
         if args.plan and robot is not None:
             _show_plan(scene, robot, db, T_world_object, T_world_body)
-        if args.sim is not None:
-            _replay(scene, args.sim, robot)
+        if recording is not None:
+            _replay(scene, recording, robot, mesh)
         focus = transform_points(T_world_object, mesh.bounds)
         if robot is not None:
             focus = np.vstack([focus, transform_points(T_world_body, scene.robot_bounds())])
@@ -140,16 +149,21 @@ def _show_plan(scene: Any, robot: Any, db: Any, T_world_object: Any, T_world_bod
           f"epsilon {best.ferrari_canny:.4f}")
 
 
-def _replay(scene: Any, path: Path, robot: Any) -> None:
+def _replay(scene: Any, recording: Any, robot: Any, mesh: Any) -> None:
     from graspkit.errors import ConfigError
-    from graspkit.viz.replay import animate, load_recording
+    from graspkit.viz.replay import animate
 
     if robot is None:
         raise ConfigError("--sim", "a replay needs the recorded robot (drop --robot none)")
-    recording = load_recording(path)
-    frames = animate(scene, recording)
-    print(f"replay: {recording.duration:.2f} s, {len(recording.times)} ticks, {frames} keyframes, "
-          f"{len(recording.event_names)} events")
+    if recording.robot_name and recording.robot_name != robot.name:
+        raise ConfigError("--robot", f"the recording is of {recording.robot_name!r}, not {robot.name!r}")
+    if recording.object_name and recording.object_name != mesh.name:
+        print(f"note: the recording's object is {recording.object_name!r}, the database's {mesh.name!r}")
+    frames = animate(scene, recording, estimate_mesh=mesh)
+    print(f"replay: episode {recording.episode}, {recording.duration:.2f} s, {len(recording.times)} ticks, "
+          f"{frames} keyframes, {len(recording.event_names)} events")
+    for t, name in zip(recording.event_times, recording.event_names):
+        print(f"  t = {t:6.2f} s  {name}")
 
 
 def _serve(scene: Any, no_open: bool) -> int:

@@ -18,6 +18,7 @@ names, so a page can be inspected and tested by name:
 ``/meshcat/object/approach/<rank>``    the approaching poses, transparent grippers
 ``/meshcat/object/dual/left|right``    the two grippers of one dual grasp
 ``/meshcat/robot/reach/<arm>``         reachable TCP positions (body frame), one cloud per arm
+``/meshcat/estimate/mesh``             a replay's estimated object pose, translucent
 =====================================  ==================================================
 
 Everything attached to the object lives under ``/meshcat/object``, so moving the object (a
@@ -235,11 +236,16 @@ class Scene:
         opacity: float = 1.0,
     ) -> None:
         """Draw the object mesh at ``T_world_object``."""
+        self.add_mesh("object/mesh", mesh, color=color, opacity=opacity)
+        self.set_object_pose(T_world_object)
+
+    def add_mesh(self, path: str, mesh: ObjectMesh, *, color: Sequence[float] = OBJECT_RGB,
+                 opacity: float = 1.0) -> None:
+        """Draw a mesh at ``path`` (in the frame of its parent node)."""
         import meshcat.geometry as mg
 
         material = mg.MeshLambertMaterial(color=geo.rgb_to_hex(color), opacity=opacity)
-        self.vis["object/mesh"].set_object(mg.TriangularMeshGeometry(mesh.vertices, mesh.faces), material)
-        self.set_object_pose(T_world_object)
+        self.vis[path].set_object(mg.TriangularMeshGeometry(mesh.vertices, mesh.faces), material)
 
     def set_object_pose(self, T_world_object: ArrayLike | None) -> None:
         """Move the object and everything drawn on it."""
