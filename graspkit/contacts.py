@@ -258,19 +258,20 @@ def cast_rays(mesh: ObjectMesh, origins: FloatArray, dirs: FloatArray, *,
     scene, lo, scale = emb
     o = (origins - lo) * scale
     d32 = dirs.astype(np.float32)
-    t_start = np.zeros(len(o))
-    live = np.arange(len(o))
+    # the live rays' arrays are compacted each pass (contiguous, cheaper than gathers by index)
+    live, o_l, d_l, d32_l = np.arange(len(o)), o, dirs, d32
+    t_l = np.zeros(len(o))
     passes = []
     for _ in range(max_hits):
-        q = scene.run((o[live] + t_start[live, None] * dirs[live]).astype(np.float32), d32[live],
-                      output=1)
-        hit = q["primID"] >= 0
+        q = scene.run((o_l + t_l[:, None] * d_l).astype(np.float32), d32_l, output=1)
+        prim = q["primID"]
+        hit = prim >= 0
         if not hit.any():
             break
-        live = live[hit]
-        t_hit = t_start[live] + q["tfar"][hit]
-        passes.append((live, q["primID"][hit], t_hit))
-        t_start[live] = t_hit + _STEP
+        live, o_l, d_l, d32_l = live[hit], o_l[hit], d_l[hit], d32_l[hit]
+        t_hit = t_l[hit] + q["tfar"][hit]
+        passes.append((live, prim[hit], t_hit))
+        t_l = t_hit + _STEP
     # pass p holds hit p of each ray it lists: scatter to ray-major order instead of sorting
     counts = np.zeros(len(o), dtype=np.int64)
     for live_p, _, _ in passes:
