@@ -139,3 +139,15 @@ def test_replay_animation_moves_the_object_in_the_browser(tmp_path) -> None:
     # the page's load is not on the virtual clock, so the early shot is a little into the motion
     assert red_centroid(early) < (start_u + end_u) / 2, "early in the replay the object is near its start"
     assert abs(red_centroid(late) - end_u) < 15, "at the end the object rests at its last recorded pose"
+
+
+def test_view_command_writes_a_picture_of_the_object(tmp_path) -> None:
+    from graspkit.cli import main
+
+    png = tmp_path / "box.png"
+    assert main(["view", "box", "--robot", "none", "--top", "0", "--png", str(png), "--size", "320", "240"]) == 0
+    img = read_png(png).astype(int)
+    assert img.shape == (240, 320, 3)
+    centre = img[110:130, 150:170]  # the camera frames the object: it fills the middle
+    assert (np.abs(centre - WHITE).max(axis=2) > 30).all()
+    assert (np.abs(img[:5, :5] - WHITE).max(axis=2) <= 2).all()  # the corners are background
