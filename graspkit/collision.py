@@ -36,6 +36,7 @@ from graspkit.errors import CollisionModelError, ConfigError
 from graspkit.typed import BoolArray, FloatArray, IntArray
 
 GROUPS = ("arms", "airframe", "object")
+_GJK_TOLERANCE = 1e-9
 #: version of the cached decomposition files (bump when their layout changes)
 DECOMPOSITION_FORMAT = 1
 
@@ -237,7 +238,30 @@ def _convex(points: FloatArray) -> coal.Convex:
     pts = np.ascontiguousarray(points, dtype=float)
     if len(pts) < 4:
         raise CollisionModelError(f"a convex piece needs >= 4 points, got {len(pts)}")
-    return coal.Convex.convexHull([p for p in pts], False, "Qt")
+    try:
+        return coal.Convex.convexHull([p for p in pts], False, "Qt")
+    except RuntimeError as exc:
+        if "neighbors" not in str(exc):
+            raise CollisionModelError(f"convex hull of a piece with {len(pts)} points failed: {exc}") from None
+    # coal stores at most 255 neighbours per hull vertex: a finely tessellated disc (a cylinder
+    # cap, a sprocket) exceeds that. Thin the hull vertices by farthest-point sampling until it
+    # fits; the lost volume is bounded by the sagitta of the dropped arcs (sub-millimetre here).
+    from scipy.spatial import ConvexHull
+
+    hull = pts[ConvexHull(pts).vertices]
+    for keep in (192, 128, 96, 64, 48, 32):
+        if keep >= len(hull):
+            continue
+        chosen = [int(np.argmax(np.linalg.norm(hull - hull.mean(axis=0), axis=1)))]
+        dist = np.linalg.norm(hull - hull[chosen[0]], axis=1)
+        for _ in range(keep - 1):
+            chosen.append(int(np.argmax(dist)))
+            dist = np.minimum(dist, np.linalg.norm(hull - hull[chosen[-1]], axis=1))
+        try:
+            return coal.Convex.convexHull([p for p in hull[chosen]], False, "Qt")
+        except RuntimeError:
+            continue
+    raise CollisionModelError(f"convex hull of a piece with {len(pts)} points failed in coal")
 
 
 # --- scene -------------------------------------------------------------------------------------
@@ -400,6 +424,10 @@ class CollisionScene:
             gm.addCollisionPair(pin.CollisionPair(min(a, b), max(a, b)))
         self.geometry_model = gm
         self.geometry_data = pin.GeometryData(gm)
+        for request in self.geometry_data.distanceRequests:
+            # GJK's default 1e-6 relative tolerance leaves ~5 µm errors on 3 cm gaps; tightening
+            # it costs a couple of iterations on these small hulls
+            request.gjk_tolerance = _GJK_TOLERANCE
         # pinocchio stores each pair as (min, max); remember which side is the arm
         self._swap = np.array([a > b for a, b, _ in pairs], dtype=bool)
         self._pair_a = np.array([a for a, _, _ in pairs], dtype=np.int64)
