@@ -280,6 +280,14 @@ def test_the_cache_rebuilds_a_damaged_entry(tmp_path: Path) -> None:
     GraspDatabase.load(first.path)  # replaced by a good file
 
 
+def test_an_unwritable_cache_still_returns_the_built_database(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    db = cached(load_mesh("cylinder"), load_gripper("strong"), 0.02, cache_dir=blocker, bundled=False)
+    assert len(db) > 0 and db.path is None
+    assert "cannot store" in caplog.text
+
+
 def test_the_default_cache_dir_follows_graspkit_cache(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     from graspkit.database import default_cache_dir
 

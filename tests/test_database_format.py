@@ -248,6 +248,12 @@ def test_unreadable_paths_raise_a_database_error_naming_them(tmp_path: Path) -> 
         fmt.read_file(empty)
 
 
+def test_writing_where_no_file_can_be_made_raises_a_database_error_naming_the_path(tmp_path: Path, small_file) -> None:
+    _, meta, columns = small_file
+    with pytest.raises(DatabaseError, match=r"no_such_dir/x.gkdb: cannot write: No such file or directory"):
+        fmt.write_file(tmp_path / "no_such_dir" / "x.gkdb", meta, columns)
+
+
 def test_writing_rejects_wrong_shapes_dtypes_and_non_json_metadata() -> None:
     columns = synthetic_columns(2, 3)
     bad = dict(columns, **{"candidates/T_object_tcp": np.zeros((3, 3, 4))})

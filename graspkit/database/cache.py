@@ -96,7 +96,10 @@ def cached(
         mesh, gripper, resolution, mu=mu, edges=edges, soft_mu=soft_mu, n_roll=n_roll,
         directions=directions, progress=progress,
     )  # fmt: skip
-    folder.mkdir(parents=True, exist_ok=True)
-    db.save(path)
-    db.path = path
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        db.save(path)
+        db.path = path
+    except (OSError, DatabaseError) as exc:  # the cache is an optimisation: keep the result anyway
+        _log.warning("cannot store %s in the grasp cache: %s", path, exc)
     return db

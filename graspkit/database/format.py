@@ -223,12 +223,19 @@ def write_file(path: str | Path, meta: Mapping[str, Any], columns: Mapping[str, 
     path = Path(path)
     chunks = encode(meta, columns)  # validate before touching the file system
     directory = path.parent if str(path.parent) else Path(".")
+    try:
+        _write_atomic(path, directory, chunks)
+    except OSError as exc:
+        raise DatabaseError(path, f"cannot write: {exc.strerror or exc}") from exc
+
+
+def _write_atomic(path: Path, directory: Path, chunks: list[Buffer]) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
     try:
-        # mkstemp makes the file 0600; give it the mode a plain open() would have
-        if hasattr(os, "fchmod"):  # POSIX
-            os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
+            # mkstemp makes the file 0600; give it the mode a plain open() would have
+            if hasattr(os, "fchmod"):  # POSIX
+                os.fchmod(f.fileno(), 0o666 & ~_umask())
             for chunk in chunks:
                 f.write(chunk)
             f.flush()
