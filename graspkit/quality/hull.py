@@ -22,6 +22,7 @@ an exhausted workspace) sends that grasp to scipy's Qhull (:mod:`graspkit.qualit
 from __future__ import annotations
 
 import math
+import threading
 from typing import NamedTuple
 
 import numba
@@ -103,6 +104,19 @@ def _workspace(cap_v: int = 2048, cap_f: int = 16384) -> _Work:
         SV=np.zeros((5, 6)),
         SY=np.zeros(6),
     )
+
+
+_LOCAL = threading.local()
+
+
+def _cached_workspace(capacity: tuple[int, int]) -> tuple[np.ndarray, ...]:
+    """One workspace per thread and capacity: allocating 6 MB per call would cost more than ε."""
+    cache = getattr(_LOCAL, "work", None)
+    if cache is None:
+        cache = _LOCAL.work = {}
+    if capacity not in cache:
+        cache[capacity] = tuple(_workspace(*capacity))
+    return cache[capacity]
 
 
 # --------------------------------------------------------------------------------------------
@@ -841,7 +855,7 @@ def solve(
     T = np.zeros((1, 6)) if task is None else np.ascontiguousarray(task, dtype=np.float64)
     if N:
         _solve_batch(W, int(groups), bool(eps), bool(volume), T, task is not None, out,
-                     tuple(_workspace(*capacity)))  # fmt: skip
+                     _cached_workspace(capacity))  # fmt: skip
     failed = out[:, 3] > 0
     for i in np.flatnonzero(failed):
         out[i, :3] = _fallback(W[i], groups, eps, volume and groups == 1, task)
