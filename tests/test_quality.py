@@ -24,6 +24,8 @@ from graspkit.quality import (
     ferrari_canny,
     force_closure,
     gws_volume,
+    hull,
+    qhull,
     rank_grasps,
     required_normal_force,
     tangent_frames,
@@ -31,7 +33,6 @@ from graspkit.quality import (
     withstood_acceleration,
     wrench_basis,
 )
-from graspkit.quality import hull, qhull
 
 AXES = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
 
