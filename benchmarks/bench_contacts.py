@@ -1,6 +1,7 @@
 """Contact generation and grasp candidates on the crawler mock-up, against the paper and trimesh.
 
-Prints, for each grid resolution, the median (and best) time of ``generate_contacts`` (and of its stages),
+Prints, for each grid resolution, the median (and best) wall time and the median CPU time of
+``generate_contacts`` (and of its stages),
 rays per second, pairs, and the ratio to the paper's 0.407 s (laptop, 15 mm grid). As a reference
 measured in the same run (figures on a loaded machine drift by +-50 %, ratios much less), the cast
 stage is also timed through trimesh's own Embree multi-hit intersector with a lexsort pairing
@@ -26,15 +27,18 @@ from graspkit.mesh import load_mesh
 PAPER_SECONDS = 0.407  # Ramon-Soria et al. 2020, Table 3, contact-point generation, laptop
 
 
-def timings(f: Callable[[], object], repeat: int) -> tuple[float, float]:
-    """Median and best wall time [s] of ``repeat`` calls after one warm-up call."""
+def timings(f: Callable[[], object], repeat: int) -> tuple[float, float, float]:
+    """Median and best wall time and median CPU time [s] of ``repeat`` calls after a warm-up.
+
+    On a shared machine the process waits for a core; its CPU time is what one core spends."""
     f()
-    times = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         f()
-        times.append(time.perf_counter() - t)
-    return float(np.median(times)), float(np.min(times))
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return float(np.median(wall)), float(np.min(wall)), float(np.median(cpu))
 
 
 def median_time(f: Callable[[], object], repeat: int) -> float:
@@ -58,12 +62,12 @@ def main() -> int:
     gripper = load_gripper("strong")
     print(f"{mesh.name}: {mesh.n_faces} faces, box {np.round(mesh.extents, 3)} m; one core")
     d = ray_directions()
-    print(f"{'res [mm]':>8} {'rays':>7} {'pairs':>7} {'seconds':>9} {'best s':>9} {'rays/s':>10} "
+    print(f"{'res [mm]':>8} {'rays':>7} {'pairs':>7} {'seconds':>9} {'best s':>9} {'cpu s':>9} {'rays/s':>10} "
           f"{'grid ms':>8} {'cast ms':>8} {'pair ms':>8} {'trimesh cast ms':>16} {'vs trimesh':>10} "
           f"{'vs paper':>9}")
     for res, repeat in ((0.015, 50), (0.005, 15), (0.001, 7)):
         pairs = generate_contacts(mesh, res)
-        total, best = timings(lambda r=res: generate_contacts(mesh, r), repeat)
+        total, best, cpu = timings(lambda r=res: generate_contacts(mesh, r), repeat)
         o, dirs = ray_grid(mesh, res, d)
         hits = cast_rays(mesh, o, dirs)
         t_grid = median_time(lambda r=res: ray_grid(mesh, r, d), repeat)
@@ -71,7 +75,7 @@ def main() -> int:
         t_pair = median_time(lambda r=res, h=hits, dirs=dirs: pair_folds(mesh, h, dirs, resolution=r),
                              repeat)
         t_ref = median_time(lambda o=o, dirs=dirs: trimesh_cast(mesh, o, dirs), max(3, repeat // 3))
-        print(f"{res * 1e3:8.0f} {pairs.stats.rays:7d} {len(pairs):7d} {total:9.5f} {best:9.5f} "
+        print(f"{res * 1e3:8.0f} {pairs.stats.rays:7d} {len(pairs):7d} {total:9.5f} {best:9.5f} {cpu:9.5f} "
               f"{pairs.stats.rays / total:10.3g} {t_grid * 1e3:8.2f} {t_cast * 1e3:8.2f} "
               f"{t_pair * 1e3:8.2f} {t_ref * 1e3:16.2f} {t_ref / t_cast:9.1f}x "
               f"{PAPER_SECONDS / total:8.0f}x")
