@@ -320,11 +320,12 @@ def test_the_cache_serves_the_bundled_database_without_building(monkeypatch: pyt
     assert not any(tmp_path.iterdir())
 
 
-def test_regenerating_a_bundled_database_gives_the_same_content_hash() -> None:
-    stored = GraspDatabase.load(bundled_database("box"))
+@pytest.mark.parametrize("name", BUNDLED)
+def test_regenerating_a_bundled_database_gives_the_same_content_hash(name: str) -> None:
+    stored = GraspDatabase.load(bundled_database(name))
     params = stored.meta["build_params"]
     rebuilt = GraspDatabase.build(
-        load_mesh("box"), load_gripper(stored.meta["gripper"]["name"]), params["resolution"],
+        load_mesh(name), load_gripper(stored.meta["gripper"]["name"]), params["resolution"],
         mu=params["mu"], edges=params["edges"], soft_mu=params["soft_mu"], n_roll=params["n_roll"],
     )  # fmt: skip
     assert rebuilt.content_hash() == stored.content_hash(), (
