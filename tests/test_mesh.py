@@ -175,3 +175,17 @@ def test_unreadable_file_is_a_mesh_error(tmp_path) -> None:
     bad.write_bytes(b"not an stl at all")
     with pytest.raises(MeshError):
         load_mesh(bad)
+
+
+def test_the_build_script_reproduces_every_committed_object() -> None:
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "build_objects.py"
+    spec = importlib.util.spec_from_file_location("build_objects", script)
+    assert spec is not None and spec.loader is not None
+    build = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build)
+    for name in BUNDLED:
+        tm, _ = build.OBJECTS[name]()
+        assert mesh_from_trimesh(tm, name).sha256 == load_mesh(name).sha256, name
