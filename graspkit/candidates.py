@@ -87,6 +87,15 @@ class GraspCandidates:
     normals: FloatArray = field(repr=False)
     stats: CandidateStats
 
+    def __post_init__(self) -> None:
+        n = len(self.width)
+        shapes = {"T_object_tcp": (n, 4, 4), "width": (n,), "pair_index": (n,), "roll": (n,),
+                  "points": (n, 2, 3), "normals": (n, 2, 3)}
+        for name, shape in shapes.items():
+            if np.shape(getattr(self, name)) != shape:
+                raise ConfigError(f"GraspCandidates.{name}", f"expected shape {shape}, got "
+                                  f"{np.shape(getattr(self, name))}")
+
     def __len__(self) -> int:
         return int(len(self.width))
 

@@ -85,6 +85,17 @@ class ContactPairs:
     resolution: float
     stats: ContactStats
 
+    def __post_init__(self) -> None:
+        n = len(self.width)
+        shapes = {"points": (n, 2, 3), "normals": (n, 2, 3), "width": (n,), "ray_index": (n,),
+                  "folds": (n, 2)}
+        for name, shape in shapes.items():
+            if np.shape(getattr(self, name)) != shape:
+                raise ConfigError(f"ContactPairs.{name}", f"expected shape {shape}, got "
+                                  f"{np.shape(getattr(self, name))}")
+        if np.ndim(self.directions) != 2 or np.shape(self.directions)[1] != 3:
+            raise ConfigError("ContactPairs.directions", f"expected (d, 3), got {np.shape(self.directions)}")
+
     def __len__(self) -> int:
         return int(len(self.width))
 

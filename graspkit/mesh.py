@@ -66,6 +66,13 @@ class ObjectMesh:
     extents: FloatArray
     sha256: str
 
+    def __post_init__(self) -> None:
+        v, f = np.shape(self.vertices), np.shape(self.faces)
+        if len(v) != 2 or v[1] != 3 or len(f) != 2 or f[1] != 3:
+            raise ConfigError("ObjectMesh", f"vertices must be (V, 3) and faces (F, 3), got {v} and {f}")
+        if len(self.faces) and (np.min(self.faces) < 0 or np.max(self.faces) >= v[0]):
+            raise ConfigError("ObjectMesh.faces", f"indices must lie in [0, {v[0]})")
+
     @cached_property
     def trimesh(self) -> trimesh.Trimesh:
         """The geometry as a ``trimesh.Trimesh`` (cached; its ``.ray`` is the Embree intersector)."""
