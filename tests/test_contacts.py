@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -303,3 +304,9 @@ def test_cli_json_has_exactly_the_documented_keys(capsys) -> None:
 def test_cli_reports_a_missing_mesh_as_an_error(capsys) -> None:
     assert cli_main(["contacts", "no_such_mesh"]) == 2
     assert "crawler" in capsys.readouterr().err
+
+
+def test_contact_pairs_with_mismatched_shapes_are_refused() -> None:
+    c = generate_contacts(load_mesh("box"), 0.015)
+    with pytest.raises(ConfigError, match="ContactPairs.normals"):
+        dataclasses.replace(c, normals=c.normals[:-1])

@@ -189,3 +189,11 @@ def test_the_build_script_reproduces_every_committed_object() -> None:
     for name in BUNDLED:
         tm, _ = build.OBJECTS[name]()
         assert mesh_from_trimesh(tm, name).sha256 == load_mesh(name).sha256, name
+
+
+def test_object_mesh_with_out_of_range_faces_is_refused() -> None:
+    import dataclasses
+
+    m = load_mesh("box")
+    with pytest.raises(ConfigError, match="faces"):
+        dataclasses.replace(m, faces=np.asarray(m.faces) + 100)
