@@ -1,0 +1,154 @@
+"""The compiled exact hull against scipy's Qhull over the same wrenches, grasp by grasp.
+
+Thousands of random grasps in families that stress different paths: generic dual grasps,
+antipodal box grasps (many coplanar wrenches), three hard contacts, two soft fingers, coplanar
+contact points, two hard contacts (rank 5, never force closure) and grasps a hair above and below
+their force-closure friction threshold. ε and volume must agree to 1e-9 relative, and force
+closure exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graspkit.quality import (
+    QualityConfig,
+    ferrari_canny,
+    gws_volume,
+    hull,
+    qhull,
+    task_metric,
+    wrench_basis,
+)
+
+RTOL = 1e-9
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _sphere(rng: np.random.Generator, n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    d = _unit(rng.normal(size=(n, k, 3)))
+    r = rng.uniform(0.03, 0.08, size=(n, k, 1))  # not a sphere: normals no longer radial
+    tilt = _unit(-d + 0.3 * rng.normal(size=(n, k, 3)))
+    return r * d, tilt
+
+
+def _box_pairs(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    half = np.array([0.1, 0.05, 0.04])
+    ax = rng.integers(0, 3, n)
+    p = rng.uniform(-1, 1, (n, 3)) * half
+    p0, p1 = p.copy(), p.copy()
+    p0[np.arange(n), ax] = half[ax]
+    p1[np.arange(n), ax] = -half[ax]
+    n0 = np.zeros((n, 3))
+    n0[np.arange(n), ax] = -1.0
+    return np.stack([p0, p1], 1), np.stack([n0, -n0], 1)
+
+
+def _families() -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(2024)
+    out = {}
+    p, n = _sphere(rng, 300, 4)
+    out["dual_generic"] = wrench_basis(p, n, rng.normal(size=3) * 0.01, 0.05)
+    a, na = _box_pairs(rng, 200)
+    b, nb = _box_pairs(rng, 200)
+    out["dual_box"] = wrench_basis(np.concatenate([a, b], 1), np.concatenate([na, nb], 1),
+                                   np.zeros(3), 0.1)  # fmt: skip
+    p, n = _sphere(rng, 300, 3)
+    out["three_hard"] = wrench_basis(p, n, np.zeros(3), 0.05, QualityConfig(mu=0.8))
+    a, na = _box_pairs(rng, 250)
+    p, n = _sphere(rng, 250, 2)
+    soft = QualityConfig(mu=0.5, soft_mu=0.004)
+    out["two_soft"] = np.concatenate([wrench_basis(a, na, np.zeros(3), 0.08, soft),
+                                      wrench_basis(p, n, np.zeros(3), 0.05, soft)])  # fmt: skip
+    p, n = _sphere(rng, 200, 4)
+    p[..., 2] = 0.0  # all contact points in one plane
+    out["coplanar_points"] = wrench_basis(p, n, np.zeros(3), 0.05)
+    p, n = _sphere(rng, 200, 2)
+    out["two_hard"] = wrench_basis(p, n, np.zeros(3), 0.05, QualityConfig(mu=1.0))
+    out["near_boundary"] = _near_boundary(rng, 60)
+    return out
+
+
+def _near_boundary(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Grasps at μ* (1 ± 1e-3) where μ* is their force-closure threshold (bisection on ε > 0)."""
+    p, nrm = _sphere(rng, 4 * n, 3)
+    rows = []
+    for i in range(len(p)):
+        def eps(mu: float, pi: np.ndarray = p[i], ni: np.ndarray = nrm[i]) -> float:
+            W = wrench_basis(pi, ni, np.zeros(3), 0.05, QualityConfig(mu=mu))
+            return float(ferrari_canny(W)[0])
+
+        if eps(2.0) == 0.0:
+            continue
+        lo, hi = 0.0, 2.0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if eps(mid) > 0 else (mid, hi)
+        for f in (1 - 1e-3, 1 + 1e-3):
+            cfg = QualityConfig(mu=hi * f)
+            rows.append(wrench_basis(p[i], nrm[i], np.zeros(3), 0.05, cfg)[0])
+        if len(rows) >= 2 * n:
+            break
+    return np.stack(rows)
+
+
+FAMILIES = _families()
+
+
+def _reference(W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    eps, vol = np.zeros(len(W)), np.zeros(len(W))
+    for i, w in enumerate(W):
+        facets = qhull.hull_facets(w)
+        if facets is None:
+            continue
+        scale = np.linalg.norm(w, axis=1).max()
+        e = facets[1].min()
+        eps[i] = e if e > qhull.FC_TOLERANCE * scale else 0.0
+        vol[i] = facets[2]
+    return eps, vol
+
+
+@pytest.mark.parametrize("family", sorted(FAMILIES))
+def test_exact_epsilon_and_volume_equal_qhull(family: str) -> None:
+    W = FAMILIES[family]
+    ref_eps, ref_vol = _reference(W)
+    eps = ferrari_canny(W)
+    vol = gws_volume(W)
+    np.testing.assert_array_equal(eps > 0, ref_eps > 0, err_msg=f"{family}: force closure")
+    np.testing.assert_allclose(eps, ref_eps, rtol=RTOL, atol=0.0)
+    np.testing.assert_allclose(vol, ref_vol, rtol=RTOL, atol=1e-300)
+    if family == "two_hard":
+        assert not eps.any()
+    if family == "near_boundary":
+        assert (eps[1::2] > 0).all() and not eps[::2].any()
+
+
+def test_the_compiled_path_rarely_needs_the_qhull_fallback() -> None:
+    W = np.concatenate([FAMILIES["dual_generic"], FAMILIES["dual_box"]])
+    res = hull.solve(W, eps=True, volume=True)
+    assert res.fallback.mean() < 0.01
+
+
+@pytest.mark.parametrize("family", ["dual_generic", "three_hard", "two_soft"])
+def test_task_metric_equals_qhull(family: str) -> None:
+    W = FAMILIES[family][:120]
+    T = np.random.default_rng(7).normal(size=(12, 6))
+    T[:, 2] += 3.0  # a weight-like bias: many grasps without force closure still score
+    ref = np.array([qhull.qhull_task_metric(w, T) for w in W])
+    np.testing.assert_allclose(task_metric(W, T), ref, rtol=RTOL, atol=0.0)
+    assert (ref > 0).any()
+
+
+def test_linf_epsilon_equals_qhull_on_the_minkowski_sum() -> None:
+    W2 = FAMILIES["two_soft"][:80]
+    W3 = FAMILIES["three_hard"][:6]  # 9³ Minkowski points: Qhull needs ~0.5 s each
+    for W, k in ((W2, 2), (W3, 3)):
+        ref = np.array([qhull.qhull_ferrari_canny_linf(w, k) for w in W])
+        got = ferrari_canny(W, norm="linf", contacts=k)
+        np.testing.assert_allclose(got, ref, rtol=RTOL, atol=0.0)
+        # every normal force <= 1 is a looser budget than their sum <= 1
+        assert (got >= ferrari_canny(W) - 1e-12).all()
