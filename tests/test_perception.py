@@ -66,6 +66,23 @@ def test_depth_noise_std_grows_with_the_square_of_the_distance() -> None:
         assert np.mean(d) == pytest.approx(z, abs=1e-4)
 
 
+def test_correlated_depth_noise_is_smooth_across_neighbouring_pixels_and_keeps_its_std() -> None:
+    h, w, z = 240, 320, 1.0
+    rng = np.random.default_rng(2)
+    flat = np.full(h * w, z)
+    white = DepthNoise(quantum=0.0, dropout=0.0, correlated=0.0).apply(flat, np.ones(h * w), rng, (h, w))
+    mixed = DepthNoise(quantum=0.0, dropout=0.0, correlated=0.5).apply(flat, np.ones(h * w), rng, (h, w))
+
+    def neighbour_correlation(d: np.ndarray) -> float:
+        e = d.reshape(h, w) - z
+        return float(np.corrcoef(e[:, :-1].ravel(), e[:, 1:].ravel())[0, 1])
+
+    sigma = DepthNoise().sigma(np.array(z))
+    assert abs(neighbour_correlation(white)) < 0.02
+    assert neighbour_correlation(mixed) == pytest.approx(0.5, abs=0.05)  # the correlated share
+    assert np.std(mixed - z) == pytest.approx(sigma, rel=0.05)
+
+
 def test_renderer_depth_of_a_plane_matches_the_ray_plane_intersection() -> None:
     T = _plane_pose(0.8, 0.4)
     frame = Renderer(CAMERA, [(PLANE, ORANGE)], noise=None).render([T])

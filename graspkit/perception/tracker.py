@@ -42,6 +42,14 @@ class TrackerConfig:
         max_rmse: largest ICP residual RMS to accept a measurement [m].
         lost_after: consecutive frames without an accepted measurement before "lost".
         hypotheses: orientation hypotheses tried at re-acquisition (besides the last known one).
+        truncated_noise_scale: factor on the measurement std when the detection box touches the
+            image border (a cut-off view constrains the pose less well).
+        icp_covariance_scale: the ICP's own covariance, times this factor squared, is added to
+            the EKF's measurement covariance (ICP covariances are optimistic: on the pipe sequence
+            the true error is ~5× the reported std).
+        max_icp_position_std: reject a measurement whose ICP-reported position std (largest
+            axis) exceeds this [m]: the view no longer constrains the pose (object leaving the
+            image, seen end-on).
     """
 
     icp: IcpConfig = field(default_factory=IcpConfig)
@@ -59,12 +67,19 @@ class TrackerConfig:
     max_rmse: float = 0.006
     lost_after: int = 5
     hypotheses: int = 24
+    truncated_noise_scale: float = 3.0
+    icp_covariance_scale: float = 5.0
+    max_icp_position_std: float = 0.002
 
     def __post_init__(self) -> None:
         if self.max_points < 20 or self.box_margin < 0 or self.clean_margin < 0:
             raise ConfigError("tracker.max_points", "need max_points >= 20, box_margin >= 0, clean_margin >= 0")
         if not 0 <= self.min_fitness <= 1 or self.max_rmse <= 0:
             raise ConfigError("tracker.min_fitness", "need 0 <= min_fitness <= 1 and max_rmse > 0")
+        if self.icp_covariance_scale < 0 or self.max_icp_position_std <= 0:
+            raise ConfigError("tracker.icp_covariance_scale", "need icp_covariance_scale >= 0 and max_icp_position_std > 0")
+        if self.truncated_noise_scale < 1:
+            raise ConfigError("tracker.truncated_noise_scale", f"must be >= 1, got {self.truncated_noise_scale}")
         if self.lost_after < 1 or self.hypotheses < 0:
             raise ConfigError("tracker.lost_after", "need lost_after >= 1 and hypotheses >= 0")
 
@@ -201,7 +216,10 @@ class Tracker:
             if self._state is None:
                 self._state = ekf_init(result.T_camera_object, stamp, cfg.ekf)
             else:
-                self._state, accepted, _ = ekf_update(self._state, result.T_camera_object, cfg.ekf)
+                Rn = cfg.ekf.measurement_covariance() + cfg.icp_covariance_scale**2 * result.covariance
+                if box is not None and box.touches_border(self.camera.width, self.camera.height, cfg.box_margin):
+                    Rn = Rn * cfg.truncated_noise_scale**2
+                self._state, accepted, _ = ekf_update(self._state, result.T_camera_object, cfg.ekf, Rn)
         self._misses = 0 if accepted else self._misses + 1
         return self._estimate(stamp, accepted, result, box)
 
@@ -262,7 +280,11 @@ class Tracker:
         return make_transform(R, cloud.points.mean(axis=0) - visible)
 
     def _acceptable(self, r: IcpResult) -> bool:
-        return r.ok and r.fitness >= self.config.min_fitness and r.rmse <= self.config.max_rmse
+        cfg = self.config
+        if not (r.ok and r.fitness >= cfg.min_fitness and r.rmse <= cfg.max_rmse):
+            return False
+        largest = float(np.linalg.eigvalsh(0.5 * (r.covariance[:3, :3] + r.covariance[:3, :3].T))[-1])
+        return largest <= cfg.max_icp_position_std**2
 
     def _estimate(self, stamp: float, measured: bool, result: IcpResult | None, box: Box | None) -> PoseEstimate:
         s = self._state
