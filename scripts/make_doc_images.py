@@ -22,13 +22,15 @@ sys.path.insert(0, str(ROOT))
 
 #: name -> (``graspkit view`` arguments, (width, height) [px]).
 PICTURES: dict[str, tuple[list[str], tuple[int, int]]] = {
-    # the planner's best dual grasp of the crawler mock-up, robot at its IK solution
+    # the planner's best dual grasp of the crawler mock-up (centred below the 6-DoF arms), robot at
+    # its IK solution; the 4-DoF arms find no IK solution for the crawler's candidates today
     "viz_dual_grasp_crawler": (
-        ["view", "crawler", "--plan", "--top", "0", "--no-contacts", "--camera", "0.9", "-0.75", "0.05",
-         "0.2", "0", "-0.25"],
+        ["view", "crawler", "--robot", "aerial_dual_arm_6dof", "--plan", "--object-pose", "0.2", "-0.084",
+         "-0.393", "0", "0", "0", "--top", "0", "--no-contacts", "--camera", "0.95", "-0.55", "-0.05",
+         "0.15", "0", "-0.3"],
         (1000, 700),
     ),
-    # the same on the cylinder, which the planner handles today (see docs/viz.md)
+    # a dual grasp of the cylinder by the 4-DoF robot
     "viz_dual_grasp_cylinder": (
         ["view", "cylinder", "--plan", "--top", "0", "--no-contacts", "--object-pose", "0.2", "0", "-0.25",
          "0", "0", "0", "--camera", "0.85", "-0.4", "0.05", "0.15", "0", "-0.2"],
