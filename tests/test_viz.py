@@ -139,9 +139,9 @@ def test_backed_off_moves_along_minus_approach_axis() -> None:
 # --- the static page ------------------------------------------------------------------------------
 
 
-def test_import_graspkit_and_viz_do_not_import_meshcat() -> None:
+def test_import_graspkit_viz_and_the_cli_parser_do_not_import_meshcat() -> None:
     code = (
-        "import sys, graspkit, graspkit.viz; "
+        "import sys, graspkit, graspkit.viz, graspkit.cli; graspkit.cli.build_parser(); "
         "assert 'meshcat' not in sys.modules, sorted(m for m in sys.modules if 'meshcat' in m)"
     )
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
