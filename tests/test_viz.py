@@ -18,7 +18,7 @@ from graspkit.gripper import load_gripper
 from graspkit.mesh import load_mesh
 from graspkit.robot import load_robot
 from graspkit.transforms import pose_from_xyz_rpy
-from graspkit.viz import Scene, geometry
+from graspkit.viz import Scene, geometry, views
 from graspkit.viz.replay import SimRecording, animate, load_recording
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -369,6 +369,28 @@ def test_replay_animates_robot_geometry_and_object_at_the_recorded_poses(robot, 
     moving = {t["name"]: t for t in clips[f"/meshcat/robot/visuals/{link}"]["tracks"]}
     quats = np.array([key["value"] for key in moving[".quaternion"]["keys"]])
     assert np.ptp(quats, axis=0).max() > 0.1  # the left arm turns during the replay
+
+
+def test_a_simulator_trace_replays_without_a_file(robot) -> None:
+    from types import SimpleNamespace
+
+    from graspkit.database import GraspDatabase
+    from graspkit.viz.replay import recording_from_trace
+
+    rec = with_estimates(make_recording(robot, n=31), 3, "approach")
+    trace = {"time": rec.times, "q": rec.q, "T_world_body": rec.T_world_body, "T_world_object": rec.T_world_object,
+             "T_body_object_estimate": rec.T_body_object_estimate, "phase": np.array(rec.phases),
+             "events": [SimpleNamespace(t=0.4, reason="unreachable: left")]}
+    back = recording_from_trace(trace, robot_name=robot.name)
+    assert back.event_names == ("unreachable: left",) and np.allclose(back.event_times, [0.4])
+    db = GraspDatabase.load(ROOT / "grasp_db" / "crawler.gkdb")
+    scene = views.replay_scene(robot, db, back, top=2)
+    commands = decode_page(scene.static_html())
+    assert sum(c["type"] == "set_animation" for c in commands) == 1
+    assert {"/meshcat/object/mesh", "/meshcat/estimate/mesh", "/meshcat/object/grasps/001"} <= set(
+        by_path(commands, "set_object"))
+    with pytest.raises(ConfigError, match="missing keys"):
+        recording_from_trace({"time": rec.times})
 
 
 def test_replay_refuses_a_recording_of_another_robot(robot, crawler) -> None:

@@ -132,6 +132,23 @@ def load_recording(path: str | Path, episode: int = 0) -> SimRecording:
         )  # fmt: skip
 
 
+def recording_from_trace(trace: dict[str, Any], *, robot_name: str = "", object_name: str = "",
+                         episode: int = 0) -> SimRecording:
+    """A recording from the in-memory trace of one simulated episode (``EpisodeResult.trace`` of
+    :func:`graspkit.simulator.run_episode` with ``SimConfig(record=True)``), without a file."""
+    missing = [k for k in RECORD_KEYS if k not in trace]
+    if missing:
+        raise ConfigError("trace", f"missing keys {missing}; the trace holds {sorted(trace)}")
+    events = trace.get("events", ())
+    return SimRecording(
+        times=trace["time"], q=trace["q"], T_world_body=trace["T_world_body"],
+        T_world_object=trace["T_world_object"], T_body_object_estimate=trace.get("T_body_object_estimate"),
+        phases=tuple(map(str, trace.get("phase", ()))),
+        event_times=np.array([float(e.t) for e in events]), event_names=tuple(str(e.reason) for e in events),
+        robot_name=robot_name, object_name=object_name, episode=episode,
+    )  # fmt: skip
+
+
 def _episode_mask(data: Any, episode: int, where: str) -> Any:
     if "episode" not in data.files:
         if episode != 0:
@@ -216,4 +233,4 @@ def _estimated_world_poses(recording: SimRecording) -> Transform:
     return world
 
 
-__all__ = ["RECORD_KEYS", "SimRecording", "animate", "load_recording"]
+__all__ = ["RECORD_KEYS", "SimRecording", "animate", "load_recording", "recording_from_trace"]

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from graspkit.database import GraspDatabase
     from graspkit.planner import GraspPlan
     from graspkit.robot import Robot
+    from graspkit.viz.replay import SimRecording
 
 #: meshcat's default camera: vertical field of view [rad].
 FOV_Y = np.radians(75.0)
@@ -189,6 +190,29 @@ def draw_reach(scene: Scene, robot: Robot, samples: int = 3000, *, seed: int = 0
     return drawn
 
 
+def replay_scene(robot: Robot, db: GraspDatabase, recording: SimRecording, *, top: int = 0,
+                 estimate: bool = True, background: tuple[float, float, float] | None = (1.0, 1.0, 1.0)) -> Scene:
+    """A new offline scene replaying ``recording``: the robot, the database's object (with its
+    ``top`` best grippers) moving as recorded, and the estimated pose's ghost.
+
+    Write it with ``scene.save_html(path)``; the camera frames the robot and the object's path.
+    """
+    from graspkit.viz.replay import animate
+
+    scene = Scene()
+    if background is not None:
+        scene.set_background(background)
+    scene.add_robot(robot)
+    info = draw_database(scene, db, recording.T_world_object[0], top=top, contacts=False)
+    animate(scene, recording, estimate_mesh=info["mesh"] if estimate else None)
+    corners = np.asarray(info["mesh"].bounds)
+    step = max(1, len(recording.times) // 20)  # the object's box at ~20 ticks of its path
+    path = np.concatenate([corners @ T[:3, :3].T + T[:3, 3] for T in recording.T_world_object[::step]])
+    body = scene.robot_bounds() @ recording.T_world_body[0, :3, :3].T + recording.T_world_body[0, :3, 3]
+    frame_points(scene, np.vstack([path, body]))
+    return scene
+
+
 def frame_points(scene: Scene, points: ArrayLike, *, direction: ArrayLike = (1.0, 0.8, 0.6),
                  aspect: float = 4 / 3, margin: float = 1.2) -> tuple[FloatArray, FloatArray]:
     """Aim the camera so that every point is in view, looking along ``-direction``.
@@ -220,4 +244,5 @@ __all__ = [
     "frame_points",
     "pair_quality",
     "plan_configuration",
+    "replay_scene",
 ]
