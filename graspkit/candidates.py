@@ -204,7 +204,7 @@ def _box_hits(mesh: ObjectMesh, T: FloatArray, centre_tcp: FloatArray, extents: 
     """Whether a gripper box (centre (s, 3) in the TCP frames T (s, 4, 4)) meets the object."""
     R, p = T[:, :3, :3], T[:, :3, 3]
     centre = np.einsum("sij,sj->si", R, centre_tcp) + p                 # (s, 3) object frame
-    start = np.einsum("sij,lj->sli", R, q) + centre[:, None, :]         # (s, L, 3)
+    start = np.matmul(q, R.transpose(0, 2, 1)) + centre[:, None, :]     # (s, L, 3)
     direction = np.moveaxis(R[:, :, axis], 1, 2)                        # (s, L, 3)
     length = np.broadcast_to(extents[axis], (len(T), len(q)))
     crossed = segments_cross(mesh, start.reshape(-1, 3), direction.reshape(-1, 3),

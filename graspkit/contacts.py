@@ -332,14 +332,14 @@ def segments_cross(mesh: ObjectMesh, starts: FloatArray, dirs: FloatArray,
     dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
     lengths = np.asarray(lengths, dtype=np.float64).reshape(-1)
     lo, hi = np.asarray(mesh.bounds[0]), np.asarray(mesh.bounds[1])
-    with np.errstate(divide="ignore", invalid="ignore"):  # slab test; axis-parallel rays give inf
-        inv = 1.0 / dirs
-        t1, t2 = (lo - starts) * inv, (hi - starts) * inv
-    t1 = np.where(np.isnan(t1), -np.inf, t1)
-    t2 = np.where(np.isnan(t2), np.inf, t2)
-    t_in = np.minimum(t1, t2).max(axis=1)
-    t_out = np.maximum(t1, t2).min(axis=1)
-    near = np.flatnonzero((t_in <= np.minimum(t_out, lengths)) & (t_out >= 0.0))
+    # cull segments whose own box misses the object's box (column-wise: small-axis reductions
+    # are slow in numpy)
+    end = starts + lengths[:, None] * dirs
+    near_mask = np.ones(len(starts), dtype=bool)
+    for a in range(3):
+        s, e = starts[:, a], end[:, a]
+        near_mask &= (np.minimum(s, e) <= hi[a]) & (np.maximum(s, e) >= lo[a])
+    near = np.flatnonzero(near_mask)
     out = np.zeros(len(starts), dtype=bool)
     emb = _embree(mesh)
     if len(near) == 0:
