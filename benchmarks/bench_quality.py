@@ -1,0 +1,183 @@
+"""Grasp-quality speed: compiled exact ε vs Qhull per grasp, ranking 10,000 duals, JIT cost.
+
+Run: ``.venv/bin/python benchmarks/bench_quality.py [--n 10000] [--quick]``
+
+Prints, in one run, the per-dual-grasp time of the compiled exact ε (median, p90), the
+straightforward Qhull-per-grasp time on the same grasps and their ratio; the time to rank 10,000
+dual candidates including wrench construction; single-gripper database scoring (all four
+metrics); and the first-call JIT cost (cold cache, in a subprocess) against a warm-cache start.
+Figures on the shared 2-core machine are noisy: read the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from graspkit.quality import (  # noqa: E402  # noqa: E402
+    QualityConfig,
+    aerial_task_wrenches,
+    evaluate_grasps,
+    hull,
+    qhull,
+    rank_grasps,
+    wrench_basis,
+)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def box_pairs(rng: np.random.Generator, n: int, half=(0.1, 0.05, 0.04)) -> tuple[np.ndarray, np.ndarray]:
+    """Antipodal contact pairs across a box (a parallel gripper's two pads), inward normals."""
+    half = np.asarray(half)
+    ax = rng.integers(0, 3, n)
+    p = rng.uniform(-0.9, 0.9, (n, 3)) * half
+    p0, p1 = p.copy(), p.copy()
+    p0[np.arange(n), ax] = half[ax]
+    p1[np.arange(n), ax] = -half[ax]
+    n0 = np.zeros((n, 3))
+    n0[np.arange(n), ax] = -1.0
+    return np.stack([p0, p1], 1), np.stack([n0, -n0], 1)
+
+
+def ellipsoid_pairs(rng: np.random.Generator, n: int, axes=(0.09, 0.06, 0.05)) -> tuple[np.ndarray, np.ndarray]:
+    """Opposite contacts on an ellipsoid along random lines through its interior."""
+    a = np.asarray(axes)
+    d = _unit(rng.normal(size=(n, 3)))
+    o = rng.uniform(-0.3, 0.3, (n, 3)) * a
+    # solve |(o + t d)/a| = 1 for the two crossings
+    A = ((d / a) ** 2).sum(1)
+    B = 2 * ((o * d) / a**2).sum(1)
+    C = ((o / a) ** 2).sum(1) - 1
+    disc = np.sqrt(B * B - 4 * A * C)
+    pts = np.stack([o + ((-B + s * disc) / (2 * A))[:, None] * d for s in (1, -1)], 1)
+    nrm = -_unit(pts / a**2)
+    return pts, nrm
+
+
+def dual(pairs_fn, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    a, na = pairs_fn(rng, n)
+    b, nb = pairs_fn(rng, n)
+    return np.concatenate([a, b], 1), np.concatenate([na, nb], 1)
+
+
+def per_grasp_times(W: np.ndarray, repeat: int = 10, rounds: int = 3) -> np.ndarray:
+    """Kernel time of each grasp [s]: a batch of ``repeat`` copies amortises the call overhead;
+    the minimum over ``rounds`` batches drops preemptions by the other processes on this
+    oversubscribed machine (without it the p90 measures the scheduler)."""
+    ws = hull._cached_workspace((2048, 16384))
+    out = np.zeros((repeat, 4))
+    T = np.zeros((1, 6))
+    times = np.empty(len(W))
+    for i in range(len(W)):
+        batch = np.ascontiguousarray(np.repeat(W[i : i + 1], repeat, axis=0))
+        best = np.inf
+        for _ in range(rounds):
+            t = time.perf_counter()
+            hull._solve_batch(batch, 1, True, False, T, False, out, ws)
+            best = min(best, time.perf_counter() - t)
+        times[i] = best / repeat
+    return times
+
+
+def jit_cost() -> tuple[float, float]:
+    """Seconds to first result with an empty numba cache, and with the cache warm."""
+    code = (
+        "import time; t = time.perf_counter(); import numpy as np; "
+        "from graspkit.quality import ferrari_canny, evaluate_grasps; "
+        "W = np.random.default_rng(0).normal(size=(2, 32, 6)); ferrari_canny(W); "
+        "p = np.random.default_rng(1).normal(size=(2, 4, 3)); "
+        "p /= np.linalg.norm(p, axis=-1, keepdims=True); "
+        "evaluate_grasps(p, -p, np.zeros(3), 1.0, mass=1.0); "
+        "print(time.perf_counter() - t)"
+    )
+    out = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for _ in range(2):  # cold, then warm (the first run filled the cache)
+            res = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT,
+                                 capture_output=True, text=True, check=True)  # fmt: skip
+            out.append(float(res.stdout.strip().splitlines()[-1]))
+    return out[0], out[1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=10000, help="dual candidates to rank")
+    parser.add_argument("--quick", action="store_true", help="fewer Qhull grasps, no JIT run")
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    cfg = QualityConfig(mu=0.5, edges=8)
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+
+    # warm the compiled code (cached JIT) before timing anything
+    evaluate_grasps(*dual(box_pairs, rng, 4), np.zeros(3), 0.1, cfg, mass=0.5)
+
+    n_q = 40 if args.quick else 120
+    for name, fn, rho in (("ellipsoid", ellipsoid_pairs, 0.07), ("box", box_pairs, 0.1)):
+        p, n = dual(fn, rng, 600)
+        W = wrench_basis(p, n, np.zeros(3), rho, cfg)
+        t = per_grasp_times(W)
+        tq = []
+        for w in W[:n_q]:
+            s = time.perf_counter()
+            qhull.qhull_ferrari_canny(w)
+            tq.append(time.perf_counter() - s)
+        med, p90, qmed = np.median(t), np.percentile(t, 90), np.median(tq)
+        fc = hull.solve(W, eps=True).eps > 0
+        print(f"dual {name:9s} (32 wrenches, {fc.mean():.0%} force closure): compiled ε median "
+              f"{med * 1e6:6.1f} µs, p90 {p90 * 1e6:6.1f} µs | Qhull per grasp median "
+              f"{qmed * 1e3:5.2f} ms | ratio {qmed / med:5.0f}x (paper 5.1 ms: "
+              f"{5.1e-3 / med:4.0f}x)")  # fmt: skip
+
+    # ranking N dual candidates including wrench construction
+    for name, fn, rho in (("ellipsoid", ellipsoid_pairs, 0.07), ("box", box_pairs, 0.1)):
+        p, n = dual(fn, rng, args.n)
+        t0 = time.perf_counter()
+        q = evaluate_grasps(p, n, np.zeros(3), rho, cfg, metrics=("force_closure", "ferrari_canny"))
+        order, score = rank_grasps(q, by=("force_closure", "ferrari_canny"))
+        dt = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        wrench_basis(p, n, np.zeros(3), rho, cfg)
+        dw = time.perf_counter() - t0
+        print(f"rank {args.n} dual {name:9s}: {dt:.3f} s incl. wrenches ({dw * 1e3:.0f} ms of it),"
+              f" {dt / args.n * 1e6:.1f} µs per grasp; best ε {score[0]:.4f}")  # fmt: skip
+
+    # database: single-gripper candidates with soft fingers, all four metrics
+    soft = QualityConfig(mu=0.5, soft_mu=0.004)
+    p, n = ellipsoid_pairs(rng, 5000)
+    T = aerial_task_wrenches(0.5, np.zeros(3), 0.07)
+    t0 = time.perf_counter()
+    q = evaluate_grasps(p, n, np.zeros(3), 0.07, soft, task=T)
+    dt = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for i in range(min(n_q, 60)):
+        W = wrench_basis(p[i], n[i], np.zeros(3), 0.07, soft)[0]
+        qhull.qhull_ferrari_canny(W)
+        qhull.qhull_volume(W)
+        qhull.qhull_task_metric(W, T)
+    dq = (time.perf_counter() - t0) / min(n_q, 60)
+    print(f"score 5000 single-gripper soft (20 wrenches), all 4 metrics: {dt:.3f} s, "
+          f"{dt / 5000 * 1e6:.1f} µs per grasp | Qhull {dq * 1e3:.2f} ms | ratio "
+          f"{dq / (dt / 5000):.0f}x; {q.force_closure.mean():.0%} force closure")  # fmt: skip
+
+    if not args.quick:
+        cold, warm = jit_cost()
+        print(f"first call, empty numba cache: {cold:.1f} s; with the cache warm: {warm:.2f} s"
+              " (both include importing numpy/scipy/numba)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
