@@ -245,8 +245,9 @@ def cast_rays(mesh: ObjectMesh, origins: FloatArray, dirs: FloatArray, *,
     (1e-6 of the object's size) beyond their hit. Ray starts are recomputed in float64 from the
     original origins, so no float32 error accumulates along a ray; hit distances are then made
     exact (float64) on the hit triangle's plane. This talks to embreex directly rather than through
-    ``trimesh.ray`` whose multi-hit loop re-solves plane intersections on every pass (about 3x
-    slower here); without embreex it falls back to trimesh's intersector.
+    ``trimesh.ray`` whose multi-hit loop re-solves plane intersections on every pass (1.3-2.5x
+    slower here, ``benchmarks/bench_contacts.py``); without embreex it falls back to trimesh's
+    intersector.
 
     Duplicates (a ray through an edge shared by two triangles) may remain and are merged by
     :func:`pair_folds`.
