@@ -310,3 +310,29 @@ def test_contact_pairs_with_mismatched_shapes_are_refused() -> None:
     c = generate_contacts(load_mesh("box"), 0.015)
     with pytest.raises(ConfigError, match="ContactPairs.normals"):
         dataclasses.replace(c, normals=c.normals[:-1])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.integers(0, 5), min_size=1, max_size=12), st.integers(0, 2**31 - 1))
+def test_pairing_matches_a_brute_force_loop_over_rays(folds_per_ray, seed) -> None:
+    m = load_mesh("box")  # only its face normals matter: entries face -x, exits +x
+    n = m.trimesh.face_normals
+    f_in, f_out = int(np.argmax(-n[:, 0])), int(np.argmax(n[:, 0]))
+    rng = np.random.default_rng(seed)
+    ray, face, t, expected = [], [], [], set()
+    for r, k in enumerate(folds_per_ray):
+        ts = np.sort(rng.uniform(0.0, 1.0, 2 * k)) + np.arange(2 * k) * 1e-3  # distinct
+        ray += [r] * (2 * k)
+        face += [f_in, f_out] * k
+        t += list(ts)
+        for a in range(k):  # brute force: entry a with every exit b >= a
+            for b in range(a, k):
+                expected.add((r, a, b, round(ts[2 * b + 1] - ts[2 * a], 12)))
+    hits = RayHits(np.zeros((len(t), 3)), np.array(ray, dtype=np.int64),
+                   np.array(face, dtype=np.int64), np.array(t))
+    dirs = np.tile([1.0, 0.0, 0.0], (len(folds_per_ray), 1))
+    c = pair_folds(m, hits, dirs, resolution=0.0, merge_tol=1e-9)
+    got = {(int(r), int(a), int(b), round(float(w), 12))
+           for r, (a, b), w in zip(c.ray_index, c.folds, c.width)}
+    assert got == expected
+    assert c.stats.pairs_total == sum(k * (k + 1) // 2 for k in folds_per_ray)
