@@ -49,8 +49,8 @@ PICTURES: dict[str, tuple[list[str], tuple[int, int]]] = {
     ),
     # reachable TCP positions of both arms of the 4-DoF robot (collision-free samples)
     "viz_reach": (
-        ["view", "crawler", "--top", "0", "--no-contacts", "--reach", "3000", "--camera", "1.1", "-1.0",
-         "0.15", "0", "0", "-0.2"],
+        ["view", "crawler", "--top", "0", "--no-contacts", "--reach", "3000", "--camera", "0.75", "-0.7",
+         "0.0", "0.05", "0", "-0.22"],
         (900, 600),
     ),
 }  # fmt: skip
