@@ -129,3 +129,16 @@ def test_live_view_prints_its_url_serves_the_page_and_stops_on_ctrl_c() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_docs_quote_the_exact_command_of_every_picture_the_script_makes() -> None:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_doc_images", ROOT / "scripts" / "make_doc_images.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    docs = (ROOT / "docs" / "viz.md").read_text()
+    for name, (args, _) in module.PICTURES.items():
+        assert f"(img/{name}.png)" in docs, f"docs/viz.md does not show {name}"
+        assert f"`graspkit {' '.join(args)}`" in docs, f"docs/viz.md quotes another command for {name}"
+        assert (ROOT / "docs" / "img" / f"{name}.png").is_file(), f"run scripts/make_doc_images.py --only {name}"
