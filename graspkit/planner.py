@@ -77,7 +77,7 @@ class PlannerConfig:
 
     approach_distance: float = 0.05
     position_tol: float = 0.005
-    orientation_tol: float = 0.12
+    orientation_tol: float = 0.2
     ik_method: str = "dls"
     ik_max_iters: int = 60
     ik_restarts: int = 2
@@ -236,11 +236,20 @@ class GraspPlan:
 
     @property
     def why_empty(self) -> str | None:
-        """The dominant rejection reason when the plan is empty, else ``None``."""
+        """Why an empty plan is empty (``None`` otherwise): the check that stopped the candidates
+        which got furthest through the pipeline (the last reason of :data:`REASONS` with a
+        non-zero count). An object inside the safe volume gives ``collision_airframe`` even when
+        most candidates already failed the IK."""
         if self.grasps:
             return None
+        hit = [r for r in REASONS if self.rejections.get(r, 0)]
+        return hit[-1] if hit else "no candidates in the database"
+
+    @property
+    def dominant_rejection(self) -> str | None:
+        """The reason that rejected the most candidates, or ``None`` if none was rejected."""
         if not any(self.rejections.values()):
-            return "no candidates in the database"
+            return None
         return max(self.rejections, key=lambda r: self.rejections[r])
 
     def update(self, T_body_object: Transform, q_current: Any, *, top: int | None = None) -> GraspPlan:
@@ -288,6 +297,7 @@ class GraspPlan:
             "feasible": {arm: len(f) for arm, f in self.feasible.items()},
             "candidates_checked": int(self.candidates_checked),
             "why_empty": self.why_empty,
+            "dominant_rejection": self.dominant_rejection,
             "seconds": float(self.seconds),
         }
 

@@ -307,7 +307,7 @@ def build_variant(p: dict[str, Any], key: str, cache: dict[str, Any], force: boo
 
     sv = p["safe_volume"]
     el = ET.SubElement(w.root, "link", name="safe_volume")
-    col = ET.SubElement(el, "collision", name="safe_volume")
+    col = ET.SubElement(el, "collision", name="safe_volume_cylinder")
     origin(col, (0, 0, (sv["z_min"] + sv["z_max"]) / 2))
     ET.SubElement(ET.SubElement(col, "geometry"), "cylinder", radius=f"{sv['radius']:.9g}",
                   length=f"{sv['z_max'] - sv['z_min']:.9g}")

@@ -32,8 +32,8 @@ def add_parser(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-#: Where the bundled robots' shared workspace is: below the body, between the shoulders [m, rad].
-DEFAULT_OBJECT_POSE = (0.25, 0.0, -0.3, 0.0, 0.0, 0.0)
+#: Where the bundled robots reach the crawler with both arms: below the shoulders, tracks along x [m, rad].
+DEFAULT_OBJECT_POSE = (0.1, 0.0, -0.55, 0.0, 0.0, 0.0)
 
 
 def run(args: argparse.Namespace) -> int:

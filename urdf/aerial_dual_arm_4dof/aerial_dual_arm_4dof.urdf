@@ -111,7 +111,7 @@
     </collision>
   </link>
   <link name="safe_volume">
-    <collision name="safe_volume">
+    <collision name="safe_volume_cylinder">
       <origin xyz="0 0 0.035" rpy="0 0 0" />
       <geometry>
         <cylinder radius="0.66" length="0.13" />
