@@ -402,10 +402,12 @@ class GraspDatabase:
         R, p = T[:3, :3], T[:3, 3]
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or not np.allclose(T[3], [0, 0, 0, 1]):
             raise ConfigError("T_frame_object", "not a rigid transform (rotation not orthonormal)")
+        # einsum, not a (2N, 3) @ (3, 3) BLAS call: on a busy machine OpenBLAS's threads made
+        # that 3-20x slower; numpy's batched matmul loop is the fastest for the 4x4 poses
         poses = np.matmul(T, self.columns["candidates/T_object_tcp"])
-        # (N, 2, 3) -> (2N, 3) is a view, so each of these is one matrix product
-        points = (self.columns["candidates/points"].reshape(-1, 3) @ R.T + p).reshape(-1, 2, 3)
-        normals = (self.columns["candidates/normals"].reshape(-1, 3) @ R.T).reshape(-1, 2, 3)
+        points = np.einsum("nij,kj->nik", self.columns["candidates/points"], R)
+        points += p
+        normals = np.einsum("nij,kj->nik", self.columns["candidates/normals"], R)
         return TransformedGrasps(
             T_frame_tcp=_readonly(poses), points=_readonly(points), normals=_readonly(normals),
             width=self.columns["candidates/width"], index=_readonly(np.arange(len(self))),
