@@ -81,15 +81,15 @@ def main() -> int:
               f"{PAPER_SECONDS / total:8.0f}x")
     print("\ncandidates (strong gripper, mu 0.5, 8 rolls, clearance 5 mm, probe spacing 5 mm)")
     print(f"{'res [mm]':>8} {'pairs':>7} {'in cone':>8} {'poses':>8} {'free':>6} {'seconds':>8} "
-          f"{'us/pose':>8}")
+          f"{'cpu s':>8} {'us/pose':>8}")
     for res in (0.015, 0.005) + ((0.001,) if args.full else ()):
         pairs = generate_contacts(mesh, res)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         cands = generate_candidates(mesh, pairs, gripper)
-        dt = time.perf_counter() - t
+        dt, cpu = time.perf_counter() - t, time.process_time() - c
         s = cands.stats
         print(f"{res * 1e3:8.0f} {s.pairs_in:7d} {s.pairs_in_cone:8d} {s.poses:8d} "
-              f"{s.collision_free:6d} {dt:8.3f} {dt / max(1, s.poses) * 1e6:8.1f}")
+              f"{s.collision_free:6d} {dt:8.3f} {cpu:8.3f} {cpu / max(1, s.poses) * 1e6:8.1f}")
     fcl_reference(mesh, gripper)
     return 0
 
