@@ -78,6 +78,18 @@ class GraspDatabase:
     """
 
     def __init__(self, meta: Mapping[str, Any], columns: Mapping[str, np.ndarray], *, path: str | Path | None = None) -> None:
+        """A database from its metadata and columns (prefer :meth:`build`, :meth:`load`).
+
+        Args:
+            meta: metadata; needs ``mesh_sha256`` and ``counts`` matching the columns.
+            columns: every column of :data:`graspkit.database.format.SCHEMA`; read-only arrays
+                of the schema dtype are kept as they are (no copy), others are copied.
+            path: the file the columns are views of, if any.
+
+        Raises:
+            ConfigError: a column is missing or has the wrong shape or dtype.
+            CorruptDatabase: counts or indices disagree with the columns.
+        """
         self.path = None if path is None else Path(path)
         self._mesh: ObjectMesh | None = None
         where = str(path) if path is not None else "<memory>"
