@@ -63,6 +63,7 @@ def summary(db: Any, path: Path, bins: int = 10) -> dict[str, Any]:
         "edges": meta.get("edges"),
         "soft_mu": meta.get("soft_mu"),
         "quality_model": (meta.get("quality_model") or {}).get("model"),
+        "build_key": meta.get("build_key"),
         "rho": meta.get("rho"),
         "mass": meta.get("mass"),
         "center_of_mass": meta.get("center_of_mass"),
