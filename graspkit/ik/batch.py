@@ -94,6 +94,18 @@ class SerialChain:
         self.dof = spec.dof
         self.R_tcp = np.array(frame.placement.rotation)
         self.p_tcp = np.array(frame.placement.translation)
+        js = self.joints
+        arm_cols = {jt.column: jt.q_index for jt in js if jt.column >= 0}
+        #: the chain as flat arrays for the compiled kernels (:mod:`graspkit.ik._kernels`)
+        self.arrays = (
+            np.array([jt.A for jt in js]), np.array([jt.B for jt in js]), np.array([jt.C for jt in js]),
+            np.array([jt.p0 for jt in js]), np.array([jt.axis for jt in js]),
+            np.array([jt.revolute for jt in js], dtype=np.bool_),
+            np.array([jt.q_index for jt in js], dtype=np.int64),
+            np.array([jt.column for jt in js], dtype=np.int64),
+            self.R_tcp, self.p_tcp,
+        )
+        self.arm_q = np.array([arm_cols[c] for c in range(self.dof)], dtype=np.int64)
 
     def forward(self, Q: FloatArray, jacobian: bool = True) -> tuple[FloatArray, FloatArray | None]:
         """TCP poses and Jacobians of configurations ``Q``.

@@ -11,11 +11,14 @@ error, instead of the step being clipped blindly; the step is finally scaled to 
 
 from __future__ import annotations
 
+import weakref
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 from scipy.linalg import lapack
 
+from graspkit.ik import _kernels
 from graspkit.ik.config import DEFAULT_CONFIG, IKConfig, IKResult
 from graspkit.ik.task import IKTask, coerce_task, task_residual
 from graspkit.typed import FloatArray
@@ -125,6 +128,49 @@ def dls_step(
     task = coerce_task(target, spec.dof)
     q = robot.check_q(q)
     T, J = robot.tcp_pose_and_jacobian(arm, q)
+    idx = robot.arm_q_indices(arm)
+    lower, upper = _arm_limits(robot, arm)
+    q_arm = q[idx]
+    out = np.empty(len(idx))
+    pe, re, done = _kernels.step_one(
+        T[:3, :3], T[:3, 3], J, task.T_body_target, task._B, task._sw, MODE_CODES[task.mode],
+        task.axis_index, task._npos, task._slack_row, _packed(config, task.approach_slack),
+        q_arm, lower, upper, out,
+    )
+    if done:
+        return IKResult(q.copy(), True, 0, pe, re, "converged")
+    q_next = q.copy()
+    q_next[idx] = out
+    return IKResult(q_next, False, 1, pe, re, "step")
+
+
+MODE_CODES = {"pose": 0, "position_axis": 1, "position": 2}
+
+
+@lru_cache(maxsize=64)
+def _packed(config: IKConfig, slack: float) -> np.ndarray:
+    return _kernels.pack_config(config, slack)
+
+
+_LIMITS: weakref.WeakKeyDictionary[Any, dict[str, tuple[np.ndarray, np.ndarray]]] = weakref.WeakKeyDictionary()
+
+
+def _arm_limits(robot: Any, arm: str) -> tuple[np.ndarray, np.ndarray]:
+    per_robot = _LIMITS.setdefault(robot, {})
+    if arm not in per_robot:
+        idx = robot.arm_q_indices(arm)
+        per_robot[arm] = (np.ascontiguousarray(robot.lower[idx]), np.ascontiguousarray(robot.upper[idx]))
+    return per_robot[arm]
+
+
+def dls_step_numpy(
+    robot: Any, arm: str, q: Any, target: IKTask | Any, config: IKConfig = DEFAULT_CONFIG
+) -> IKResult:
+    """:func:`dls_step` written with numpy and LAPACK (the reference of the compiled kernel)."""
+    spec = robot.arm(arm)
+    task = coerce_task(target, spec.dof)
+    q = robot.check_q(q)
+    T, J = robot.tcp_pose_and_jacobian(arm, q)
     e, Jt, pe, re = task_residual(task, T, J)
     if pe <= config.tol_position and re <= config.tol_orientation:
         return IKResult(q.copy(), True, 0, pe, re, "converged")
@@ -132,11 +178,10 @@ def dls_step(
     Jw = Jt * sw[:, None]
     ew = e * sw
     idx = robot.arm_q_indices(arm)
-    q_arm = q[idx]
     dq = damped_solve(Jw, ew, config)
     q_next = q.copy()
-    q_next[idx] = limited_step(q_arm, dq, robot.lower[idx], robot.upper[idx], Jw, ew, config)
+    q_next[idx] = limited_step(q[idx], dq, robot.lower[idx], robot.upper[idx], Jw, ew, config)
     return IKResult(q_next, False, 1, pe, re, "step")
 
 
-__all__ = ["damped_solve", "dls_step", "limited_step", "manipulability"]
+__all__ = ["damped_solve", "dls_step", "dls_step_numpy", "limited_step", "manipulability"]

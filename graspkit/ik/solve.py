@@ -104,6 +104,8 @@ def solve_ik(
     spec = robot.arm(arm)
     task = coerce_task(T_body_target if task is None else task, spec.dof)
     q = robot.check_q(q0).copy()
+    if method == "dls":
+        return _solve_one_kernel(robot, arm, task, q, config, max_iters, restarts)
     generator = np.random.default_rng(rng)
     idx = robot.arm_q_indices(arm)
     total = 0
@@ -121,7 +123,7 @@ def solve_ik(
                 q[idx] = generator.uniform(np.maximum(robot.lower[idx], -np.pi), np.minimum(robot.upper[idx], np.pi))
         result = _iterate(robot, arm, q, task, config, method, max_iters, scene, T_body_object)
         total += result.iterations
-        if best is None or _score(result, config) < _score(best, config):
+        if best is None or result.converged or _score(result, config) < _score(best, config):
             best = result
         if result.converged or result.reason == "infeasible":
             break
@@ -129,6 +131,31 @@ def solve_ik(
         raise ConfigError("restarts", "no attempt ran")
     return IKResult(np.array(best.q), best.converged, total, best.position_error,
                     best.orientation_error, best.reason)
+
+
+def _solve_one_kernel(
+    robot: Any, arm: str, task: IKTask, q0: FloatArray, config: IKConfig, max_iters: int, restarts: int
+) -> IKResult:
+    """DLS from ``q0``, then (only if that fails) from the nearest seeds, in the compiled loop."""
+    table = seed_table(robot, arm)
+    chain = table.chain
+    btask = _BatchTask(task, task.T_body_target[None])
+    Q = q0[None]
+    starts = q0[chain.q_indices][None, None]
+    q_arm, conv, iters, pe, re, _ = _kernel_solve(chain, btask, Q, starts, config, max_iters)
+    total = int(iters[0])
+    if not conv[0] and restarts > 0:
+        near = table.nearest(task.T_body_target[None], restarts, _seed_axis(task))
+        q_arm2, conv2, iters2, pe2, re2, _ = _kernel_solve(chain, btask, Q, table.q_arm[near], config, max_iters)
+        total += int(iters2[0])
+        if conv2[0] or pe2[0] / config.tol_position + re2[0] / config.tol_orientation < (
+            pe[0] / config.tol_position + re[0] / config.tol_orientation
+        ):
+            q_arm, conv, pe, re = q_arm2, conv2, pe2, re2
+    q = q0.copy()
+    q[chain.q_indices] = q_arm[0]
+    reason = "converged" if conv[0] else ("max_iters" if total >= max_iters * (restarts + 1) else "stalled")
+    return IKResult(q, bool(conv[0]), total, float(pe[0]), float(re[0]), reason)
 
 
 def _attempts(
@@ -140,7 +167,7 @@ def _attempts(
     for q in starts:
         r = _iterate(robot, arm, q, task, config, "dls", max_iters, None, None)
         total += r.iterations
-        if best is None or _score(r, config) < _score(best, config):
+        if best is None or r.converged or _score(r, config) < _score(best, config):
             best = r
         if r.converged:
             break
@@ -281,6 +308,29 @@ def _batch_step(
     return np.clip(new, lower, upper)
 
 
+_MODE_CODES = {"pose": 0, "position_axis": 1, "position": 2}
+
+
+def _kernel_solve(
+    chain: SerialChain, btask: _BatchTask, Q: FloatArray, starts: FloatArray, config: IKConfig,
+    max_iters: int,
+) -> tuple[FloatArray, np.ndarray, np.ndarray, FloatArray, FloatArray, np.ndarray]:
+    """Run :func:`graspkit.ik._kernels.solve_batch`; returns (q_arm, conv, iters, pe, re, used)."""
+    from graspkit.ik import _kernels
+
+    N, dof = len(Q), chain.dof
+    t = btask.template
+    out = (np.zeros((N, dof)), np.zeros(N, dtype=np.bool_), np.zeros(N, dtype=np.int64),
+           np.full(N, np.inf), np.full(N, np.inf), np.zeros(N, dtype=np.int64))
+    _kernels.solve_batch(
+        np.ascontiguousarray(Q), np.ascontiguousarray(starts), np.ascontiguousarray(btask.T),
+        np.ascontiguousarray(btask.B), np.ascontiguousarray(btask.sw), _MODE_CODES[t.mode], t.axis_index,
+        btask.npos, btask.slack_row, _kernels.pack_config(config, t.approach_slack), int(max_iters),
+        *chain.arrays, chain.arm_q, chain.lower, chain.upper, *out,
+    )
+    return out
+
+
 def solve_ik_batch(
     robot: Any,
     arm: str,
@@ -297,6 +347,7 @@ def solve_ik_batch(
     chain: SerialChain | None = None,
     seeds: SeedTable | None = None,
     seed_first: bool | None = None,
+    backend: str = "numba",
 ) -> IKBatchResult:
     """Solve IK for N targets of one arm at once (vectorised DLS).
 
@@ -319,6 +370,10 @@ def solve_ik_batch(
         seed_first: start the first attempt from the nearest seed instead of ``q0`` (``q0``
             still gives the joints outside the arm). Default: True for one shared ``(nq,)``
             start, False for per-target ``(N, nq)`` warm starts.
+        backend: ``numba`` (compiled per-target loop, the default) or ``numpy`` (array
+            operations over the batch; the reference the kernels are tested against). The
+            numba path restarts from seeds only, the numpy path also from random configurations
+            once the seeds run out.
 
     Returns:
         :class:`IKBatchResult` (structure of arrays).
@@ -357,6 +412,16 @@ def solve_ik_batch(
     btask = _BatchTask(template, T_targets)
     n_near = restarts + int(seed_first)
     near = table.nearest(T_targets, n_near, _seed_axis(template)) if n_near else np.zeros((N, 0), int)
+    if backend not in ("numba", "numpy"):
+        raise ConfigError("backend", f"expected 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba":
+        first = table.q_arm[near[:, 0]][:, None] if seed_first else Q[:, chain.q_indices][:, None]
+        rest = table.q_arm[near[:, 1:] if seed_first else near]
+        starts = np.concatenate([first, rest], axis=1)
+        q_arm, conv, iters, pe, re, used = _kernel_solve(chain, btask, Q, starts, config, max_iters)
+        Q[:, chain.q_indices] = q_arm
+        return IKBatchResult(q=Q, converged=conv, iterations=iters, position_error=pe,
+                             orientation_error=re, restarts=used)
     if seed_first:
         Q[:, chain.q_indices] = table.q_arm[near[:, 0]]
         near = near[:, 1:]
@@ -380,14 +445,14 @@ def solve_ik_batch(
         if active.size <= _SMALL_BATCH and N > _SMALL_BATCH:
             # the last few hard targets: a per-target loop beats the fixed cost of array calls
             for i in active:
-                starts = [Q[i].copy()]
+                tail = [Q[i].copy()]
                 for s in near[i, used[i]:]:
                     qs = Q[i].copy()
                     qs[idx] = table.q_arm[s]
-                    starts.append(qs)
-                one = _attempts(robot, arm, btask.template.with_target(T_targets[i]), starts, config, max_iters)
+                    tail.append(qs)
+                one = _attempts(robot, arm, btask.template.with_target(T_targets[i]), tail, config, max_iters)
                 iterations[i] += one.iterations
-                used[i] += len(starts) - 1
+                used[i] += len(tail) - 1
                 converged[i] = one.converged
                 Q[i] = best_q[i] = one.q
                 pe_all[i], re_all[i] = one.position_error, one.orientation_error

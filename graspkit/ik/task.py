@@ -61,6 +61,8 @@ class IKTask:
     _npos: int = field(init=False, repr=False, compare=False)
     # (m, 6) map from [p_target − p; rotation vector] in body axes to the active target-frame rows
     _B: np.ndarray = field(init=False, repr=False, compare=False)
+    # row of the target z position (approach slack) among the active rows, or -1
+    _slack_row: int = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         T = np.array(self.T_body_target, dtype=float)
@@ -98,6 +100,8 @@ class IKTask:
         B = np.ascontiguousarray(B[active])
         B.setflags(write=False)
         object.__setattr__(self, "_B", B)
+        z = np.flatnonzero(active == 2)
+        object.__setattr__(self, "_slack_row", int(z[0]) if z.size else -1)
 
     @property
     def axis_index(self) -> int:
@@ -213,8 +217,8 @@ def task_residual(task: IKTask, T_body_tcp: Transform, J: FloatArray) -> tuple[
     B = task._B
     e = B @ v
     npos = task._npos
-    if task.approach_slack > 0 and 2 in task._active[:npos]:
-        i = int(np.flatnonzero(task._active == 2)[0])
+    i = task._slack_row
+    if task.approach_slack > 0 and i >= 0:
         e[i] = math.copysign(max(abs(e[i]) - task.approach_slack, 0.0), e[i])
     ep, er = e[:npos], e[npos:]
     pos_err = math.sqrt(ep @ ep)

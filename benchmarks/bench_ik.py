@@ -1,0 +1,196 @@
+"""Inverse kinematics and collision benchmark: steps, full solves, pink, QP solvers.
+
+One run, the same FK-generated targets for every method (random in-limit configurations, seed 0;
+start at the robot's home). Timings on this shared 2-core machine vary ±50 %: each section also
+prints the ratio to a reference measured in the same run (one Pinocchio frame-Jacobian call for
+the steps, pink's solve time for the solves). Run from the repository root::
+
+    .venv/bin/python benchmarks/bench_ik.py            # full run (~2 min)
+    .venv/bin/python benchmarks/bench_ik.py --quick    # fewer targets
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import timeit
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pinocchio as pin
+
+from graspkit.collision import CollisionScene
+from graspkit.ik import (
+    IKConfig,
+    IKTask,
+    default_task,
+    dls_step,
+    qp_step,
+    seed_table,
+    solve_ik,
+    solve_ik_batch,
+)
+from graspkit.robot import load_robot
+
+ROBOTS = ("aerial_dual_arm_4dof", "aerial_dual_arm_6dof", "ur5", "panda")
+TOL = (1e-3, 1e-2)
+
+
+def per_call(fn, number: int = 2000, repeat: int = 5) -> float:
+    """Best-of-``repeat`` time of one call [µs]."""
+    return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
+
+
+def targets(robot, arm: str, n: int, seed: int = 0):
+    Q = robot.random_configurations(n, seed)
+    return robot.tcp_poses(arm, Q)
+
+
+def reference_call(robot, arm: str) -> float:
+    fid = robot.frame_id(robot.arms[arm].tcp_frame)
+    q = robot.home.copy()
+    return per_call(lambda: pin.computeFrameJacobian(robot.model, robot.data, q, fid, pin.LOCAL_WORLD_ALIGNED))
+
+
+def bench_steps(n_targets: int) -> None:
+    print("\n## Steps (one target, µs per call; ratio to one pin.computeFrameJacobian call)")
+    print(f"{'robot':24s} {'ref':>6s} {'dls':>7s} {'qp daqp':>8s} {'qp proxqp':>9s} {'qp osqp':>8s}")
+    for name in ROBOTS:
+        robot = load_robot(name)
+        arm = robot.arm_names[0]
+        ref = reference_call(robot, arm)
+        T = targets(robot, arm, 8, seed=1)
+        q = robot.home.copy()
+        task = default_task(T[0], robot.arms[arm].dof)
+        dls = per_call(lambda: dls_step(robot, arm, q, task))
+        qps = {}
+        for solver in ("daqp", "proxqp", "osqp"):
+            cfg = IKConfig(solver=solver)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                qps[solver] = per_call(lambda cfg=cfg: qp_step(robot, arm, q, task, cfg), number=300)
+        print(f"{name:24s} {ref:6.1f} {dls:7.1f} {qps['daqp']:8.1f} {qps['proxqp']:9.1f} {qps['osqp']:8.1f}"
+              f"   (dls/ref {dls / ref:4.1f}, qp-daqp/ref {qps['daqp'] / ref:4.1f})")
+
+
+def bench_collision_qp() -> None:
+    print("\n## QP step with collision constraints, both arms of aerial_dual_arm_6dof (µs per call)")
+    robot = load_robot("aerial_dual_arm_6dof")
+    scene = CollisionScene(robot)
+    cfg = IKConfig(dt=0.05)
+    # drive the left TCP up into the safe volume and the right one across toward the left arm:
+    # the QP then carries damper rows of both arms (safe volume, arm-arm)
+    q = robot.home.copy()
+    T_left = robot.tcp_pose("left", q)
+    T_left[:3, 3] = [0.25, 0.15, 0.05]
+    T_right = robot.tcp_pose("right", q)
+    T_right[:3, 3] = [0.25, 0.05, -0.2]
+    tasks = [IKTask(T_body_target=T_left, mode="position"), IKTask(T_body_target=T_right, mode="position")]
+    for _ in range(40):
+        q = np.array(qp_step(robot, ("left", "right"), q, tasks, cfg, scene=scene).q)
+    d = scene.distances(q, arms=("left", "right"), max_distance=cfg.d_influence)
+    limits_only = per_call(lambda: qp_step(robot, ("left", "right"), q, tasks, cfg), number=200)
+    with_scene = per_call(lambda: qp_step(robot, ("left", "right"), q, tasks, cfg, scene=scene), number=50)
+    dist = per_call(lambda: scene.distances(q, arms=("left", "right"), max_distance=cfg.d_influence), number=50)
+    coll = per_call(lambda: scene.in_collision(q), number=200)
+    print(f"constrained pairs: {len(d)} (closest {d.minimum * 1e3:.1f} mm, groups {sorted(set(d.group))}), "
+          f"candidate pairs {scene.n_pairs}")
+    print(f"qp limits only {limits_only:8.1f} | qp with dampers {with_scene:8.1f} | "
+          f"scene.distances {dist:8.1f} | scene.in_collision {coll:8.1f}")
+    Q = robot.random_configurations(300, 2)
+    t = time.perf_counter()
+    hits = scene.in_collision_batch(Q)
+    dt = (time.perf_counter() - t) / len(Q) * 1e6
+    print(f"in_collision_batch: {dt:.1f} µs per random configuration ({hits.mean():.0%} in collision)")
+
+
+def pink_solve(robot, arm: str, T, q0, max_iters: int = 200, dt: float = 0.1):
+    """pink's FrameTask + solve_ik (daqp) loop to the same tolerance; returns (converged, iters)."""
+    import pink
+    from pink.tasks import FrameTask
+
+    frame = robot.arms[arm].tcp_frame
+    config = pink.Configuration(robot.model, robot.data, q0)
+    task = FrameTask(frame, position_cost=1.0, orientation_cost=0.3)
+    task.set_target(pin.SE3(T[:3, :3], T[:3, 3]))
+    for it in range(max_iters):
+        M = config.get_transform_frame_to_world(frame)
+        pe = np.linalg.norm(M.translation - T[:3, 3])
+        re = np.linalg.norm(pin.log3(T[:3, :3] @ M.rotation.T))
+        if pe <= TOL[0] and re <= TOL[1]:
+            return True, it
+        try:
+            v = pink.solve_ik(config, [task], dt, solver="daqp", damping=1e-6)
+        except Exception:  # noqa: BLE001 - pink raises its own NoSolutionFound
+            return False, it
+        config.integrate_inplace(v, dt)
+    return False, max_iters
+
+
+def bench_solves(n: int, n_pink: int) -> None:
+    print(f"\n## Full solves: FK targets (seed 0), start at home, tolerance {TOL[0]} m / {TOL[1]} rad")
+    print(f"{'robot':24s} {'method':18s} {'targets':>7s} {'success':>8s} {'µs/target':>10s} {'iters':>6s}")
+    for name in ROBOTS:
+        robot = load_robot(name)
+        arm = robot.arm_names[0]
+        T = targets(robot, arm, n)
+        seed_table(robot, arm).nearest(T[:1])  # build the cached table outside the timing
+        rows = []
+        t = time.perf_counter()
+        res = solve_ik_batch(robot, arm, T, robot.home, tol=TOL)
+        rows.append(("dls batch", n, res.success_rate, (time.perf_counter() - t) / n * 1e6,
+                     float(res.iterations.mean())))
+        m = min(n, 300)
+        t = time.perf_counter()
+        single = [solve_ik(robot, arm, T[i], robot.home, tol=TOL) for i in range(m)]
+        rows.append(("dls single", m, np.mean([r.converged for r in single]), (time.perf_counter() - t) / m * 1e6,
+                     float(np.mean([r.iterations for r in single]))))
+        mq = min(n, 100)
+        t = time.perf_counter()
+        qps = [solve_ik(robot, arm, T[i], robot.home, method="qp", tol=TOL) for i in range(mq)]
+        rows.append(("qp (daqp) single", mq, np.mean([r.converged for r in qps]), (time.perf_counter() - t) / mq * 1e6,
+                     float(np.mean([r.iterations for r in qps]))))
+        pink_time = None
+        if name in ("panda", "aerial_dual_arm_6dof"):
+            t = time.perf_counter()
+            runs = [pink_solve(robot, arm, T[i], robot.home) for i in range(n_pink)]
+            pink_time = (time.perf_counter() - t) / n_pink * 1e6
+            rows.append(("pink (daqp)", n_pink, np.mean([c for c, _ in runs]), pink_time,
+                         float(np.mean([k for _, k in runs]))))
+            # ours on exactly pink's targets
+            t = time.perf_counter()
+            same = solve_ik_batch(robot, arm, T[:n_pink], robot.home, tol=TOL)
+            rows.append(("dls batch (pink's)", n_pink, same.success_rate, (time.perf_counter() - t) / n_pink * 1e6,
+                         float(same.iterations.mean())))
+        for method, count, success, us, iters in rows:
+            ratio = f"  ({us / pink_time:.2f}× pink)" if pink_time else ""
+            print(f"{name:24s} {method:18s} {count:7d} {success:8.1%} {us:10.1f} {iters:6.1f}{ratio}")
+
+
+def bench_4dof_task() -> None:
+    print("\n## 4-DoF arm, position + closing axis vs position + approach axis (dls batch, 1000 FK targets)")
+    robot = load_robot("aerial_dual_arm_4dof")
+    T = targets(robot, "left", 1000, seed=3)
+    for axis in ("closing", "approach"):
+        task = IKTask(T_body_target=np.eye(4), mode="position_axis", axis=axis)
+        t = time.perf_counter()
+        res = solve_ik_batch(robot, "left", T, robot.home, task=task, config=replace(IKConfig()))
+        print(f"axis {axis:8s}: success {res.success_rate:.1%}, {(time.perf_counter() - t) / len(T) * 1e6:.1f} µs/target")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer targets")
+    args = parser.parse_args()
+    n, n_pink = (300, 30) if args.quick else (2000, 100)
+    print("graspkit IK benchmark (µs; ±50 % on this shared machine: compare the ratios)")
+    bench_steps(n)
+    bench_collision_qp()
+    bench_solves(n, n_pink)
+    bench_4dof_task()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
