@@ -73,6 +73,8 @@ class PlannerConfig:
         reach_margin: extra distance allowed beyond the arm's sampled maximum reach [m].
         finger_clearance: gap between each open finger and its contact while approaching [m]
             (the aperture is the contact width plus twice this).
+        hysteresis: cost bonus of the previous best grasp in :meth:`GraspPlan.update`, so that
+            near-ties do not swap the grasp being executed at every small motion.
     """
 
     approach_distance: float = 0.05
@@ -94,6 +96,7 @@ class PlannerConfig:
     max_acceleration: float = 2.0
     reach_margin: float = 0.0
     finger_clearance: float = 0.005
+    hysteresis: float = 0.05
 
     def __post_init__(self) -> None:
         for name in ("approach_distance", "position_tol", "orientation_tol", "min_contact_separation"):
@@ -225,6 +228,8 @@ class GraspPlan:
     scene: CollisionScene = field(repr=False)
     config: PlannerConfig = field(repr=False)
     candidates_checked: int = 0
+    #: (ε, task) normalisers of the cost, fixed at planning time so updates stay comparable
+    scales: tuple[float, float] = (1.0, 1.0)
 
     @property
     def best(self) -> PlannedGrasp | None:
@@ -274,9 +279,9 @@ class GraspPlan:
                 T_body_object, q_current, self.config, rejections, q_warm=(kept.q_grasp, kept.q_approach),
             )
         combos = None if top is None else _ranked_combos(self.grasps[:top], feasible)
-        grasps = _pair_and_rank(
+        grasps, _ = _pair_and_rank(
             self.robot, self.scene, self.db, feasible, T_body_object, q_current, self.config, rejections,
-            combos=combos,
+            combos=combos, scales=self.scales, sticky=None if self.best is None else self.best.key,
         )
         return replace(
             self,
@@ -354,7 +359,7 @@ def plan_grasps(
             limit=config.max_candidates_per_arm,
         )
         feasible[arm] = kept.subset(slice(0, config.max_feasible_per_arm))
-    grasps = _pair_and_rank(robot, scene, db, feasible, T_body_object, q_current, config, rejections)
+    grasps, scales = _pair_and_rank(robot, scene, db, feasible, T_body_object, q_current, config, rejections)
     return GraspPlan(
         grasps=grasps,
         feasible=feasible,
@@ -367,6 +372,7 @@ def plan_grasps(
         scene=scene,
         config=config,
         candidates_checked=checked,
+        scales=scales,
     )
 
 
@@ -619,11 +625,19 @@ def _pair_and_rank(
     config: PlannerConfig,
     rejections: dict[str, int],
     combos: list[IntArray] | None = None,
-) -> tuple[PlannedGrasp, ...]:
-    """Pair the arms' feasible grasps (all combinations, or the given ``combos``), score, rank."""
+    scales: tuple[float, float] | None = None,
+    sticky: tuple[tuple[int, bool], ...] | None = None,
+) -> tuple[tuple[PlannedGrasp, ...], tuple[float, float]]:
+    """Pair the arms' feasible grasps (all combinations, or the given ``combos``), score, rank.
+
+    ``scales`` are the (ε, task) normalisers (default: the best values found here); ``sticky`` is
+    the key of a grasp whose cost gets ``config.hysteresis`` off. Returns the ranked grasps and
+    the scales used.
+    """
     arms = list(feasible)
+    no_scales = scales if scales is not None else (0.0, 0.0)
     if any(len(f) == 0 for f in feasible.values()):
-        return ()
+        return (), no_scales
     points = np.asarray(db.candidates.points)
     normals = np.asarray(db.candidates.normals)
     if combos is not None:
@@ -643,7 +657,7 @@ def _pair_and_rank(
         sets = [a, b]
         combo = [ia, ib]
     if len(combo[0]) == 0:
-        return ()
+        return (), no_scales
 
     P = np.concatenate([points[s.candidate[c]] for s, c in zip(sets, combo)], axis=1)
     N = -np.concatenate([normals[s.candidate[c]] for s, c in zip(sets, combo)], axis=1)
@@ -656,13 +670,24 @@ def _pair_and_rank(
     travel = np.zeros(len(combo[0]))
     for s, c in zip(sets, combo):
         travel += np.linalg.norm(s.q_grasp[c] - q_current[robot.arm_q_indices(s.arm)], axis=1)
-    eps_ref = max(float(eps[fc].max()) if np.any(fc) else 0.0, 1e-12)
-    task_ref = max(float(task[fc].max()) if np.any(fc) else 0.0, 1e-12)
+    if scales is None:
+        scales = (
+            max(float(eps[fc].max()) if np.any(fc) else 0.0, 1e-12),
+            max(float(task[fc].max()) if np.any(fc) else 0.0, 1e-12),
+        )
+    eps_ref, task_ref = scales
     cost = (
         -config.weight_epsilon * eps / eps_ref
         - config.weight_task * task / task_ref
         + config.weight_closeness * travel
     )
+    if sticky is not None:
+        keys = np.array(
+            [tuple((int(s.candidate[c[k]]), bool(s.flipped[c[k]])) for s, c in zip(sets, combo)) == sticky
+             for k in range(len(cost))],
+            dtype=bool,
+        )
+        cost = cost - config.hysteresis * keys
     order = np.flatnonzero(fc)[np.argsort(cost[fc], kind="stable")]
 
     grasps: list[PlannedGrasp] = []
@@ -683,7 +708,7 @@ def _pair_and_rank(
         )
         if len(grasps) >= config.top:
             break
-    return tuple(grasps)
+    return tuple(grasps), scales
 
 
 def _score(db: GraspDatabase, P: FloatArray, N: FloatArray, T_body_object: Transform, config: PlannerConfig) -> Any:
