@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,7 @@ from typing import Any
 import coal
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from graspkit.errors import CollisionModelError, ConfigError
 from graspkit.typed import BoolArray, FloatArray, IntArray
@@ -39,6 +41,30 @@ GROUPS = ("arms", "airframe", "object")
 _GJK_TOLERANCE = 1e-9
 #: version of the cached decomposition files (bump when their layout changes)
 DECOMPOSITION_FORMAT = 1
+
+
+@njit(cache=True)
+def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, is_static, margin):  # pragma: no cover
+    """Mask of ``pairs`` whose bounding volumes come within ``margin`` (see ``_near``)."""
+    out = np.zeros(len(pairs), dtype=np.bool_)
+    for n in range(len(pairs)):
+        k = pairs[n]
+        a, b = pa[k], pb[k]
+        d0 = centres[a, 0] - centres[b, 0]
+        d1 = centres[a, 1] - centres[b, 1]
+        d2 = centres[a, 2] - centres[b, 2]
+        gap = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a] - radius[b]
+        if is_static[b] and gap <= margin:
+            # sphere a against the box of b, in b's box frame
+            ex = 0.0
+            for c in range(3):
+                loc = rotations[b, 0, c] * d0 + rotations[b, 1, c] * d1 + rotations[b, 2, c] * d2
+                e = abs(loc) - half[b, c]
+                if e > 0.0:
+                    ex += e * e
+            gap = max(gap, math.sqrt(ex) - radius[a])
+        out[n] = gap <= margin
+    return out
 
 
 # --- results ---------------------------------------------------------------------------------------
@@ -460,6 +486,7 @@ class CollisionScene:
         self._radius, self._geom_joint = radius, joint
         self._joints_used = np.unique(joint)
         self._static = np.flatnonzero(joint == 0)
+        self._is_static = joint == 0
         self._select_cache: dict[tuple[Any, ...], np.ndarray] = {}
         arm_names = self.robot.arm_names
         self._pair_arm_mask = {
@@ -485,14 +512,11 @@ class CollisionScene:
         pin.forwardKinematics(model, data, q)
         pin.updateGeometryPlacements(model, data, gm, gd)
         T = np.eye(4) if T_body_object is None else np.asarray(T_body_object, dtype=float)
-        R = np.empty((model.njoints, 3, 3))
-        p = np.empty((model.njoints, 3))
-        for j in self._joints_used:
-            Mj = data.oMi[int(j)]
-            R[j], p[j] = Mj.rotation, Mj.translation
+        H = np.array([M.homogeneous for M in data.oMi])  # one call per joint, not two
         gj = self._geom_joint
-        centres = np.einsum("gij,gj->gi", R[gj], self._centre) + p[gj]
-        rotations = R[gj] @ self._box_R
+        Hg = H[gj]
+        centres = np.einsum("gij,gj->gi", Hg[:, :3, :3], self._centre) + Hg[:, :3, 3]
+        rotations = Hg[:, :3, :3] @ self._box_R
         if self._object_ids:
             if T.shape != (4, 4):
                 raise ConfigError("T_body_object", f"expected (4, 4), got {T.shape}")
@@ -529,22 +553,13 @@ class CollisionScene:
 
         The bound is the larger of sphere–sphere and, for static pieces (airframe, safe volume,
         object), sphere–box: a safe-volume cylinder's sphere alone would let every arm piece
-        through. Computed as (G, G) matrices over geometries (G ~ 70) rather than per pair
-        (~1000 pairs): a few small array operations instead of many gathers.
+        through. A compiled loop over the pairs (~1600 on the aerial robot) costs a few µs where
+        the equivalent numpy expressions cost ~100 µs of temporaries.
         """
         centres, rotations = placed
-        r = self._radius
-        sq = np.einsum("ij,ij->i", centres, centres)
-        d2 = sq[:, None] + sq[None, :] - 2.0 * (centres @ centres.T)
-        gap = np.sqrt(np.maximum(d2, 0.0)) - r[:, None] - r[None, :]
-        st = self._static
-        if st.size:
-            # sphere i against box s: distance from the centre to the box, minus the radius
-            local = np.matmul(centres[None, :, :] - centres[st][:, None, :], rotations[st])  # (S, G, 3)
-            excess = np.maximum(np.abs(local) - self._half[st][:, None, :], 0.0)
-            box_gap = np.sqrt(np.einsum("sgk,sgk->gs", excess, excess)) - r[:, None]
-            gap[:, st] = np.maximum(gap[:, st], box_gap)
-        return pairs[gap[self._pair_a[pairs], self._pair_b[pairs]] <= margin]
+        keep = _near_pairs(pairs, self._pair_a, self._pair_b, centres, rotations, self._radius,
+                           self._half, self._is_static, float(margin))
+        return pairs[keep]
 
     def _colliding_pairs(self, q: Any, T_body_object: Any, pairs: np.ndarray, stop: bool) -> list[int]:
         placed = self._place(q, T_body_object)
