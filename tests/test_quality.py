@@ -380,3 +380,23 @@ def test_fallback_to_qhull_gives_the_same_numbers_when_the_workspace_is_exhauste
     big = hull.solve(W, eps=True, volume=True)
     np.testing.assert_allclose(small.eps, big.eps, rtol=1e-9, atol=1e-14)
     np.testing.assert_allclose(small.volume, big.volume, rtol=1e-9, atol=1e-14)
+
+
+def test_compiled_wrenches_equal_the_numpy_cone_edges_and_cross_products() -> None:
+    from graspkit.quality import cone_edges
+
+    rng = np.random.default_rng(11)
+    p, n = sphere_grasp(rng.normal(size=(30, 3)))
+    p = p.reshape(10, 3, 3)
+    n = n.reshape(10, 3, 3)
+    c = rng.normal(size=(10, 3)) * 0.01
+    rho = rng.uniform(0.03, 0.1, 10)
+    cfg = QualityConfig(mu=0.4, edges=7, soft_mu=0.003)
+    W = wrench_basis(p, n, c, rho, cfg).reshape(10, 3, 9, 6)
+    f = cone_edges(n, 0.4, 7)
+    np.testing.assert_allclose(W[:, :, :7, :3], f, atol=1e-15)
+    arm = (p - c[:, None, :])[:, :, None, :]
+    np.testing.assert_allclose(W[:, :, :7, 3:], np.cross(arm, f) / rho[:, None, None, None],
+                               atol=1e-14)  # fmt: skip
+    tors = np.cross(arm[:, :, 0], n) + 0.003 * n
+    np.testing.assert_allclose(W[:, :, 7, 3:], tors / rho[:, None, None], atol=1e-14)

@@ -80,6 +80,7 @@ class _Work(NamedTuple):
     SD: np.ndarray  # (6, 5) scratch of the plane computation
     SV: np.ndarray  # (5, 6) Householder vectors
     SY: np.ndarray  # (6,) normal
+    VMARK: np.ndarray  # (cap_v,) vertex stamps (membership of the 3-face turned around)
 
 
 def _workspace(cap_v: int = 2048, cap_f: int = 16384) -> _Work:
@@ -98,7 +99,8 @@ def _workspace(cap_v: int = 2048, cap_f: int = 16384) -> _Work:
         HV=np.zeros(cap_h, np.int64),
         IW=np.zeros((cap_f, 8), np.int64),
         HOR=np.zeros((cap_f, 6), np.int64),
-        STATE=np.zeros(8, np.int64),
+        STATE=np.zeros(16, np.int64),
+        VMARK=np.zeros(cap_v, np.int64),
         C0=np.zeros(7),
         SD=np.zeros((6, 5)),
         SV=np.zeros((5, 6)),
@@ -317,22 +319,19 @@ def _init_simplex(
     Q = np.zeros((6, 6))
     sel = np.empty(7, np.int64)
     sel[0] = a
+    # residuals of every point off the affine span chosen so far, updated one direction at a time
+    R = np.empty((n, 6))
+    for i in range(n):
+        for r in range(6):
+            R[i, r] = P[i, r] - P[a, r]
     res = np.empty(6)
     for step in range(1, 7):
         bd = -1.0
         bi = -1
         for i in range(n):
-            for r in range(6):
-                res[r] = P[i, r] - P[a, r]
-            for b in range(step - 1):
-                dot = 0.0
-                for r in range(6):
-                    dot += Q[b, r] * res[r]
-                for r in range(6):
-                    res[r] -= dot * Q[b, r]
             s = 0.0
             for r in range(6):
-                s += res[r] * res[r]
+                s += R[i, r] * R[i, r]
             if s > bd:
                 bd = s
                 bi = i
@@ -354,6 +353,12 @@ def _init_simplex(
         nrm = math.sqrt(nrm)
         for r in range(6):
             Q[step - 1, r] = res[r] / nrm
+        for i in range(n):
+            dot = 0.0
+            for r in range(6):
+                dot += Q[step - 1, r] * R[i, r]
+            for r in range(6):
+                R[i, r] -= dot * Q[step - 1, r]
     for r in range(6):
         C0[r] = 0.0
     for j in range(7):
@@ -388,7 +393,7 @@ def _init_simplex(
 @_jit
 def _expand(
     f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY,
-    scale,
+    VMARK, scale,
 ):  # type: ignore[no-untyped-def]
     """Add point ``q`` (beyond facet ``f``): delete visible facets, cone the horizon to ``q``."""
     vq = ST[0]
@@ -522,6 +527,11 @@ def _expand(
         for u in range(6):
             if u == s or FNB[nf, u] >= 0:
                 continue
+            ST[8] += 1
+            vstamp = ST[8]
+            for y in range(6):
+                if y != s and y != u:
+                    VMARK[FV[g, y]] = vstamp  # the 4 vertices of S
             cur = g
             slot = u
             w = FV[g, s]
@@ -547,11 +557,7 @@ def _expand(
                     if v == w:
                         sw = x
                         continue
-                    in_s = False
-                    for y in range(6):
-                        if y != s and y != u and FV[g, y] == v:
-                            in_s = True
-                    if not in_s:
+                    if VMARK[v] != vstamp:
                         z = v
                 if sw < 0 or z < 0:
                     return FAILED
@@ -630,7 +636,7 @@ def _fw_separates(W, scale):  # type: ignore[no-untyped-def]
 
 @_jit
 def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY, VMARK = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
     while ST[3] > 0:
@@ -644,7 +650,7 @@ def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
             FLAG[f] |= 2
             return OK, FO[f]
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR,
-                     ST, C0, SD, SV, SY, scale)  # fmt: skip
+                     ST, C0, SD, SV, SY, VMARK, scale)  # fmt: skip
         if st != OK:
             return st, 0.0
     return FAILED, 0.0
@@ -652,7 +658,7 @@ def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
 
 @_jit
 def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY, VMARK = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
     # facets certified or popped earlier are not in the heap any more: push every live one
@@ -669,7 +675,7 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
             FLAG[f] |= 2
             continue
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR,
-                     ST, C0, SD, SV, SY, scale)  # fmt: skip
+                     ST, C0, SD, SV, SY, VMARK, scale)  # fmt: skip
         if st != OK:
             return st, 0.0
     vol = 0.0
@@ -684,7 +690,7 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
 @_jit
 def _task_phase(W, task, ws_all, scale):  # type: ignore[no-untyped-def]
     """Largest k with k·t inside the hull for every row t; the origin must be in the polytope."""
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY, VMARK = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
     kmin = np.inf
@@ -712,7 +718,7 @@ def _task_phase(W, task, ws_all, scale):  # type: ignore[no-untyped-def]
                 FLAG[bf] |= 2
                 break
             st = _expand(bf, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR,
-                         ST, C0, SD, SV, SY, scale)  # fmt: skip
+                         ST, C0, SD, SV, SY, VMARK, scale)  # fmt: skip
             if st != OK:
                 return st, 0.0
         if best < kmin:
@@ -736,7 +742,7 @@ def _solve_batch(
     W, groups, want_eps, want_vol, task, want_task, out, ws_all
 ):  # type: ignore[no-untyped-def]
     """Fill ``out (N, 4)`` with ε, volume, task scale and a fallback flag for every grasp."""
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY, VMARK = ws_all
     N, M = W.shape[0], W.shape[1]
     Pz = np.zeros((M + 1, 6))
     if groups > 1:

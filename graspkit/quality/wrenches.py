@@ -20,6 +20,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -100,6 +101,50 @@ def cone_edges(normals: ArrayLike, mu: float, edges: int) -> FloatArray:
     )
 
 
+@numba.njit(cache=True, nogil=True)
+def _fill_wrenches(p, n, c, inv_rho, mu, cos_t, sin_t, soft_mu, W):  # type: ignore[no-untyped-def]
+    """Compiled ``W[g, i, j] = [f_j ; (p_i − c_g) × f_j / rho_g]`` (numpy temporaries for a
+    (10000, 4, 8, 6) batch cost ten times more); the same tangent rule as :func:`tangent_frames`."""
+    N, k = p.shape[0], p.shape[1]
+    m = cos_t.shape[0]
+    for g in range(N):
+        for i in range(k):
+            nx, ny, nz = n[g, i, 0], n[g, i, 1], n[g, i, 2]
+            ax, ay, az = abs(nx), abs(ny), abs(nz)
+            # t1 = normalize(n × e_k), e_k the axis of smallest |n_k|, the first on ties
+            if ax <= ay and ax <= az:
+                t1x, t1y, t1z = 0.0, nz, -ny
+            elif ay <= az:
+                t1x, t1y, t1z = -nz, 0.0, nx
+            else:
+                t1x, t1y, t1z = ny, -nx, 0.0
+            inv = 1.0 / np.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
+            t1x, t1y, t1z = t1x * inv, t1y * inv, t1z * inv
+            t2x = ny * t1z - nz * t1y
+            t2y = nz * t1x - nx * t1z
+            t2z = nx * t1y - ny * t1x
+            rx = p[g, i, 0] - c[g, 0]
+            ry = p[g, i, 1] - c[g, 1]
+            rz = p[g, i, 2] - c[g, 2]
+            s = inv_rho[g]
+            for j in range(W.shape[2]):
+                if j < m:
+                    a, b = mu * cos_t[j], mu * sin_t[j]
+                    fx = nx + a * t1x + b * t2x
+                    fy = ny + a * t1y + b * t2y
+                    fz = nz + a * t1z + b * t2z
+                    tor = 0.0
+                else:
+                    fx, fy, fz = nx, ny, nz
+                    tor = soft_mu if j == m else -soft_mu  # ± torsion about the normal
+                W[g, i, j, 0] = fx
+                W[g, i, j, 1] = fy
+                W[g, i, j, 2] = fz
+                W[g, i, j, 3] = (ry * fz - rz * fy + tor * nx) * s
+                W[g, i, j, 4] = (rz * fx - rx * fz + tor * ny) * s
+                W[g, i, j, 5] = (rx * fy - ry * fx + tor * nz) * s
+
+
 def _as_batch(points: ArrayLike, normals: ArrayLike) -> tuple[FloatArray, FloatArray]:
     p = np.asarray(points, dtype=float)
     n = np.asarray(normals, dtype=float)
@@ -155,18 +200,10 @@ def wrench_basis(
     if not (np.isfinite(r).all() and (r > 0).all()):
         raise ConfigError("rho", "characteristic length must be finite and > 0 [m]")
     c = np.broadcast_to(c, (N, 3))
-    inv_rho = np.broadcast_to(1.0 / r, (N,))
+    inv_rho = np.broadcast_to(1.0 / r, (N,)).astype(float)
     P = cfg.primitives_per_contact
-    f = np.empty((N, k, P, 3))
-    f[:, :, : cfg.edges] = cone_edges(n, cfg.mu, cfg.edges)
-    if P > cfg.edges:
-        f[:, :, cfg.edges :] = n[:, :, None, :]
-    arm = p - c[:, None, :]
     W = np.empty((N, k, P, 6))
-    W[..., :3] = f
-    W[..., 3:] = np.cross(arm[:, :, None, :], f) * inv_rho[:, None, None, None]
-    if P > cfg.edges:
-        tau = (cfg.soft_mu * inv_rho)[:, None, None] * n  # (N, k, 3)
-        W[:, :, cfg.edges, 3:] += tau
-        W[:, :, cfg.edges + 1, 3:] -= tau
+    theta = 2.0 * np.pi * np.arange(cfg.edges) / cfg.edges
+    _fill_wrenches(p, n, np.ascontiguousarray(c), np.ascontiguousarray(inv_rho), float(cfg.mu),
+                   np.cos(theta), np.sin(theta), float(cfg.soft_mu), W)  # fmt: skip
     return W.reshape(N, k * P, 6)
