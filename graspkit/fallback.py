@@ -18,7 +18,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -213,42 +213,71 @@ class FallbackMonitor:
             return None
         t = float(self._clock() if t is None else t)
         start = time.perf_counter()
-        updated = self.plan.update(np.asarray(T_body_object, dtype=float), np.asarray(q, dtype=float),
-                                   top=self.config.top)  # fmt: skip
-        seconds = time.perf_counter() - start
+        T_body_object = np.asarray(T_body_object, dtype=float)
+        q = np.asarray(q, dtype=float)
         key = self._current.key
-        ranked = {g.key: g for g in updated.grasps}
+        # is the current grasp still feasible? re-check only its own two candidates (cheap)
+        mine = self._restricted(key, None)
+        alone = mine.update(T_body_object, q) if mine is not None else None
+        ok = alone is not None and any(g.key == key for g in alone.grasps)
+        updated = None
+        with self._lock:
+            failures = 0 if ok else self._failures + 1
+            due = not ok and failures >= self.config.confirm and t - self._since >= self.config.min_dwell
+        if due:
+            # look for the next best among the plan's top feasible grasps per arm
+            wide = self._restricted(None, self.config.top)
+            updated = wide.update(T_body_object, q) if wide is not None else None
+        seconds = time.perf_counter() - start
         event = None
         with self._lock:
-            self.last_update = updated
             if self._frozen:
                 return None
-            if key in ranked:
-                self._failures = 0
-                self._grasp = ranked[key]
-                feasible = True
-            else:
-                feasible = False
-                self._failures += 1
-                if self._failures >= self.config.confirm and t - self._since >= self.config.min_dwell:
-                    event = self._switch(t, updated, key)
-            result = CheckResult(t, feasible, self._failures, event, seconds, len(updated.grasps))
+            self.last_update = updated or alone
+            self._failures = failures
+            if ok and alone is not None:
+                self._grasp = next(g for g in alone.grasps if g.key == key)
+            elif due and updated is not None:
+                reason = "unreachable: all" if alone is None else _dropped_reason(alone, key)
+                event = self._switch(t, updated, key, reason)
+            n = len(updated.grasps) if updated is not None else int(ok)
+            result = CheckResult(t, ok, self._failures, event, seconds, n)
             self._checks.append(result)
         if event is not None and self._on_switch is not None:
             self._on_switch(event)
         return result
 
-    def _switch(self, t: float, updated: GraspPlan, key: tuple[Any, ...]) -> SwitchEvent | None:
-        """Swap to the updated plan's best grasp (called with the lock held)."""
-        if not updated.grasps:
-            return None  # nothing feasible: keep trying the current grasp, the next check retries
-        best = updated.grasps[0]
+    def _restricted(self, key: tuple[Any, ...] | None, top: int | None) -> GraspPlan | None:
+        """The plan cut down to ``key``'s candidates (``top`` None) or to each arm's first ``top``.
+
+        None when a candidate of ``key`` is not in the plan's feasible set at all.
+        """
+        feasible = {}
+        for k, (arm, kept) in enumerate(self.plan.feasible.items()):
+            if key is None:
+                feasible[arm] = kept.subset(slice(0, top))
+                continue
+            cand, flip = key[k]
+            hit = np.flatnonzero((np.asarray(kept.candidate) == cand) & (np.asarray(kept.flipped) == flip))
+            if not hit.size:
+                return None
+            feasible[arm] = kept.subset(hit[:1])
+        # ranking more than a few pairs is wasted work: the switch takes the best one
+        config = replace(self.plan.config, top=1 if key is not None else 4)
+        return replace(self.plan, feasible=feasible, config=config)
+
+    def _switch(self, t: float, updated: GraspPlan, key: tuple[Any, ...], reason: str) -> SwitchEvent | None:
+        """Swap to the best updated grasp other than ``key`` (called with the lock held)."""
+        others = [g for g in updated.grasps if g.key != key]
+        if not others:
+            return None  # nothing else feasible: keep the current grasp, the next check retries
+        best = others[0]
         # the target's object-frame poses are those of the plan the grasp was checked in
         self._current = GraspTarget.from_planned(best, updated.T_body_object, self.plan.config.approach_distance)
         self._grasp = best
         self._failures = 0
         self._since = t
-        event = SwitchEvent(t, key, best.key, _dropped_reason(updated, key))
+        event = SwitchEvent(t, key, best.key, reason)
         self._events.append(event)
         return event
 

@@ -28,10 +28,10 @@ from typing import Any
 import numpy as np
 
 from graspkit.errors import ConfigError
-from graspkit.ik import IKConfig, IKTask, default_task, dls_step, qp_step, task_residual
+from graspkit.ik import IKConfig, IKTask, dls_step, qp_step, task_residual
 from graspkit.planner import GraspPlan, PlannedGrasp
 from graspkit.robot import Robot
-from graspkit.transforms import invert, make_transform
+from graspkit.transforms import axis_angle_to_matrix, invert, make_transform
 from graspkit.typed import BoolArray, FloatArray, Transform
 
 BACKENDS = ("qp", "dls")
@@ -154,6 +154,8 @@ class ServoConfig:
         open_margin: aperture beyond the grasp width while approaching [m].
         squeeze: the closed aperture command is ``width − squeeze`` [m] (the fingers press).
         max_lead: largest distance of the command from the measured joints [rad].
+        lead_time: with an estimate velocity, the target is predicted this far ahead [s]
+            (the arm's lag plus a tick; the estimate's own latency is the caller's to remove).
         position_weights: IK weights of the position rows (target x, y, z).
         orientation_weights: IK weights of the rotation rows.
         ik: IK settings (damping, solver, collision dampers); ``dt`` and the step bounds are
@@ -172,6 +174,7 @@ class ServoConfig:
     open_margin: float = 0.02
     squeeze: float = 0.004
     max_lead: float = 0.25
+    lead_time: float = 0.0
     position_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     orientation_weights: tuple[float, float, float] = (0.02, 0.02, 0.02)
     ik: IKConfig = field(default_factory=IKConfig)
@@ -188,7 +191,7 @@ class ServoConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"ServoConfig.{name}", f"must be a positive finite number, got {value}")
-        for name in ("gripper_time", "open_margin", "squeeze"):
+        for name in ("gripper_time", "open_margin", "squeeze", "lead_time"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ConfigError(f"ServoConfig.{name}", f"must be >= 0, got {value}")
@@ -277,7 +280,9 @@ class ServoCommand:
             (NaN without a target).
         axis_error: (n_arms,) task orientation error of the measured TCP [rad].
         ik_reason: the IK step's ``reason`` (``step``, ``converged``, ``infeasible``, ``hold``,
-            ``collision``).
+            ``home``, ``stop``, ``collision`` (a step into collision refused: the arms hold) or
+            ``undamped`` (the collision dampers had no solution; the step taken without them
+            ends collision free)).
     """
 
     q_cmd: FloatArray
@@ -298,14 +303,26 @@ class ServoCommand:
         object.__setattr__(self, "gripper_close", g)
 
 
-def _tasks(robot: Robot, arms: tuple[str, ...], T: Transform, config: ServoConfig) -> list[IKTask]:
-    return [
-        default_task(
-            T[k], robot.arm(a).dof,
-            position_weights=config.position_weights, orientation_weights=config.orientation_weights,
-        )
-        for k, a in enumerate(arms)
-    ]  # fmt: skip
+def _tasks(
+    robot: Robot, arms: tuple[str, ...], T: Transform, config: ServoConfig, *, approach: bool = False
+) -> list[IKTask]:
+    """The IK task of each arm: the full pose for arms with six joints or more; for fewer, the
+    position and the closing axis at the grasp, and the position alone at the approaching pose
+    (backing off along the forearm turns it, so the axis cannot be kept there; the planner
+    plans the approaching pose the same way)."""
+    tasks = []
+    for k, a in enumerate(arms):
+        if robot.arm(a).dof >= 6:
+            mode = "pose"
+        else:
+            mode = "position" if approach else "position_axis"
+        tasks.append(
+            IKTask(
+                T_body_target=T[k], mode=mode, axis="closing", position_weights=config.position_weights,
+                orientation_weights=config.orientation_weights,
+            )
+        )  # fmt: skip
+    return tasks
 
 
 def _errors(robot: Robot, arms: tuple[str, ...], q: FloatArray, tasks: list[IKTask]) -> tuple[FloatArray, FloatArray]:
@@ -318,19 +335,47 @@ def _errors(robot: Robot, arms: tuple[str, ...], q: FloatArray, tasks: list[IKTa
     return pe, re
 
 
-def _speed_limited(robot: Robot, arms: tuple[str, ...], q: FloatArray, tasks: list[IKTask], step: float) -> list[IKTask]:
-    """Tasks whose target positions are at most ``step`` [m] from the TCPs at ``q``."""
+def _speed_limited(
+    robot: Robot, arms: tuple[str, ...], q: FloatArray, tasks: list[IKTask], step: float, feed: FloatArray
+) -> list[IKTask]:
+    """Tasks whose target positions are at most ``step + |feed_k|`` [m] from the TCPs at ``q``.
+
+    ``feed (n_arms,)`` is how far each target point moves in one tick [m]: the bound is relative
+    to the moving target, so a moving object is caught up with at the same speed as a still one.
+    """
     out = []
-    for arm, task in zip(arms, tasks):
+    for k, (arm, task) in enumerate(zip(arms, tasks)):
         p = robot.tcp_pose(arm, q)[:3, 3]
         T = np.array(task.T_body_target)
         d = T[:3, 3] - p
         n = float(np.linalg.norm(d))
-        if n > step:
-            T[:3, 3] = p + d * (step / n)
+        limit = step + float(feed[k])
+        if n > limit:
+            T[:3, 3] = p + d * (limit / n)
             task = task.with_target(T)
         out.append(task)
     return out
+
+
+def _predict(T: Transform, twist: FloatArray | None, horizon: float) -> Transform:
+    """``T`` moved by the body-frame twist ``[v, ω]`` for ``horizon`` seconds (constant velocity)."""
+    if twist is None or horizon == 0.0:
+        return T
+    v, w = twist[:3], twist[3:]
+    out = T.copy()
+    angle = float(np.linalg.norm(w)) * horizon
+    if angle > 1e-12:
+        out[:3, :3] = axis_angle_to_matrix(w / np.linalg.norm(w), angle) @ T[:3, :3]
+    out[:3, 3] = T[:3, 3] + v * horizon
+    return out
+
+
+def _point_speeds(T_points: Transform, T_body_object: Transform, twist: FloatArray | None) -> FloatArray:
+    """Speeds [m/s] of target points fixed to the object moving with ``twist`` about its origin."""
+    if twist is None:
+        return np.zeros(len(T_points))
+    r = T_points[:, :3, 3] - T_body_object[:3, 3]
+    return np.linalg.norm(twist[:3] + np.cross(twist[3:], r), axis=1)  # type: ignore[no-any-return]
 
 
 def _apertures(robot: Robot, q: FloatArray, arms: tuple[str, ...], aperture: FloatArray) -> FloatArray:
@@ -351,7 +396,15 @@ def _ik(
     ik = config._ik
     if config.backend == "qp":
         r = qp_step(robot, arms, q_ref, tasks, ik, scene=scene, T_body_object=T_body_object, dt=config.dt)
-        return np.asarray(r.q), r.reason
+        if r.reason != "infeasible" or scene is None:
+            return np.asarray(r.q), r.reason
+        # the dampers cannot all be met (the object moved toward a link faster than the arm may
+        # retreat): take the step without them if it ends collision free, else hold
+        r = qp_step(robot, arms, q_ref, tasks, ik, dt=config.dt)
+        q = np.asarray(r.q)
+        if scene.in_collision(q, T_body_object):
+            return q_ref, "collision"
+        return q, "undamped"
     # DLS: one arm at a time, the step bounded by the slowest joint's velocity budget
     vmax = float(min(robot.velocity_limit[robot.arm_v_indices(a)].min() for a in arms))
     ik = replace(ik, max_step=config.velocity_scale * vmax * config.dt)
@@ -388,6 +441,7 @@ def servo_step(
     scene: Any = None,
     home: bool = False,
     stop: bool = False,
+    estimate_velocity: FloatArray | None = None,
 ) -> tuple[ServoCommand, ServoState]:
     """One servo tick; pure.
 
@@ -402,6 +456,9 @@ def servo_step(
         scene: a :class:`~graspkit.collision.CollisionScene` for the collision constraints.
         home: the mission asks for the arms at home (the estimate watchdog).
         stop: emergency stop: the command freezes at the measured joints, this tick.
+        estimate_velocity: (6,) ``[v, ω]`` of the object relative to the body [m/s, rad/s]
+            (body axes, about the object origin), e.g. from a pose filter; the target is then
+            predicted ``config.lead_time`` ahead and the speed bound is taken relative to it.
 
     Returns:
         ``(command, next_state)``; ``next_state.t`` is ``state.t + config.dt``.
@@ -455,18 +512,20 @@ def servo_step(
         aperture = _current_aperture(robot, q_prev, arms)
         return _out(q_ref, aperture, phase in (Phase.CLOSE, Phase.HOLD), nan, nan, "hold", phase, since)
 
-    estimate = np.asarray(estimate, dtype=float)
+    twist = None if estimate_velocity is None else np.asarray(estimate_velocity, dtype=float).reshape(6)
+    estimate = _predict(np.asarray(estimate, dtype=float), twist, config.lead_time)
     open_ap = np.asarray(target.width) + config.open_margin
     closed_ap = np.maximum(np.asarray(target.width) - config.squeeze, 0.0)
     T_grasp = target.T_body_tcp(estimate)
+    feed = _point_speeds(T_grasp, estimate, twist) * config.dt
     if phase is Phase.APPROACH:
         T_goal = target.T_body_tcp(estimate, approach=True)
-        tasks = _tasks(robot, arms, T_goal, config)
+        tasks = _tasks(robot, arms, T_goal, config, approach=True)
         pe, re = _errors(robot, arms, q_meas, tasks)
         if np.all(pe <= config.approach_tolerance) and np.all(re <= config.axis_tolerance):
             phase, since = Phase.CLOSE_IN, t
         else:
-            return _track(robot, arms, q_ref, tasks, config, config.approach_speed, scene, estimate,
+            return _track(robot, arms, q_ref, tasks, config, config.approach_speed, feed, scene, estimate,
                           open_ap, False, pe, re, phase, since, _out)  # fmt: skip
     tasks = _tasks(robot, arms, T_grasp, config)
     pe, re = _errors(robot, arms, q_meas, tasks)
@@ -474,7 +533,7 @@ def servo_step(
         if np.all(pe <= config.grasp_tolerance) and np.all(re <= config.axis_tolerance):
             phase, since = Phase.CLOSE, t
         else:
-            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, scene, None,
+            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, feed, scene, estimate,
                           open_ap, False, pe, re, phase, since, _out)  # fmt: skip
     if phase is Phase.CLOSE:
         closed = (
@@ -485,7 +544,7 @@ def servo_step(
             phase, since = Phase.HOLD, t
         else:
             # keep tracking the grasp while the fingers close (the object and the UAV move)
-            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, scene, None,
+            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, feed, scene, estimate,
                           closed_ap, True, pe, re, phase, since, _out)  # fmt: skip
     # hold: the arms keep their command, the grippers stay closed
     return _out(_apertures(robot, q_prev.copy(), arms, closed_ap), closed_ap, True, pe, re, "hold",
@@ -503,6 +562,7 @@ def _track(
     tasks: list[IKTask],
     config: ServoConfig,
     speed: float,
+    feed: FloatArray,
     scene: Any,
     T_body_object: Transform | None,
     aperture: FloatArray,
@@ -514,7 +574,7 @@ def _track(
     out: Any,
 ) -> tuple[ServoCommand, ServoState]:
     """One speed-limited IK step of the arms toward ``tasks`` and the gripper command."""
-    limited = _speed_limited(robot, arms, q_ref, tasks, speed * config.dt)
+    limited = _speed_limited(robot, arms, q_ref, tasks, speed * config.dt, feed)
     q_cmd, reason = _ik(robot, arms, q_ref, limited, config, scene, T_body_object)
     # the fingers get their set-point: the gripper's own controller times the closing
     q_cmd = _apertures(robot, q_cmd, arms, aperture)

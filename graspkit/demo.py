@@ -1,0 +1,261 @@
+"""The toolkit's main job end to end: database → plan → seeded simulated grasps → summary and plot.
+
+This layer assembles what the simulator's loop takes as inputs — the world models of
+``graspkit.scenario``, the mission machines, the fallback monitor — so :func:`build_episode`,
+:func:`simulate` (a seeded batch, what ``graspkit simulate`` runs) and :func:`run_demo` (what
+``graspkit demo`` runs) live here, above ``graspkit.simulator`` in the layer table.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graspkit.collision import CollisionScene
+from graspkit.database import GraspDatabase
+from graspkit.errors import ConfigError
+from graspkit.fallback import FallbackConfig, FallbackMonitor
+from graspkit.mission import Mission, MissionConfig
+from graspkit.planner import GraspPlan, PlannerConfig, plan_grasps
+from graspkit.robot import Robot
+from graspkit.scenario import ArmLag, EstimateStream, ObjectMotion, PoseNoise, UavMotion, relative_pose
+from graspkit.servo import GraspTarget
+from graspkit.simulator import (
+    Episode,
+    EpisodeResult,
+    PerceptionEstimates,
+    SimConfig,
+    SimulationResult,
+    TraceEstimates,
+    run_episode,
+)
+from graspkit.transforms import pose_from_xyz_rpy
+from graspkit.typed import Transform
+
+#: object pose in the body frame at hover [m, rad]: below and in front of the shoulders, where
+#: both 4-DoF arms reach it (x, y, z, roll, pitch, yaw)
+DEFAULT_OBJECT_POSE = (0.30, 0.0, -0.30, 0.0, 0.0, np.pi / 2)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScenarioConfig:
+    """The simulated world of one batch (paper §6.2); every random draw is seeded per episode.
+
+    Attributes:
+        object_pose: object pose relative to the hovering body (x, y, z [m], roll, pitch, yaw [rad]).
+        oscillation: UAV position oscillation amplitude per axis [m].
+        frequency: oscillation frequency [Hz].
+        attitude: UAV roll/pitch/yaw oscillation amplitude [rad].
+        object_speed: object speed along ``object_direction`` [m/s] (the crawler on its pipe).
+        object_direction: world direction of the object's travel.
+        noise: standard deviation of the estimate's position per axis [m].
+        rotation_noise: standard deviation of the estimate's rotation per axis [rad].
+        camera_rate: estimate rate [Hz].
+        latency: estimate latency [s].
+        dropout: fraction of lost estimates.
+        lag: arm joint time constant τ [s].
+        closing_time: gripper closing time [s].
+        watchdog: estimate age that sends the arms home [s].
+        fallback: fallback monitor settings.
+    """
+
+    object_pose: tuple[float, float, float, float, float, float] = DEFAULT_OBJECT_POSE
+    oscillation: float = 0.02
+    frequency: float = 1.0
+    attitude: float = 0.01
+    object_speed: float = 0.0
+    object_direction: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    noise: float = 0.005
+    rotation_noise: float = 0.0
+    camera_rate: float = 30.0
+    latency: float = 0.03
+    dropout: float = 0.0
+    lag: float = 0.05
+    closing_time: float = 0.3
+    watchdog: float = 0.2
+    fallback: FallbackConfig = field(default_factory=FallbackConfig)
+
+    def __post_init__(self) -> None:
+        if len(self.object_pose) != 6 or not np.all(np.isfinite(self.object_pose)):
+            raise ConfigError("ScenarioConfig.object_pose", f"expected 6 finite numbers, got {self.object_pose}")
+        for name in ("oscillation", "frequency", "attitude", "noise", "rotation_noise", "latency", "lag", "closing_time"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ConfigError(f"ScenarioConfig.{name}", f"must be >= 0, got {value}")
+
+    @property
+    def T_body_object(self) -> Transform:
+        """Nominal object pose in the body frame at hover."""
+        return pose_from_xyz_rpy(self.object_pose)
+
+
+def make_scenes(robot: Robot, db: GraspDatabase) -> tuple[CollisionScene, CollisionScene]:
+    """Collision scenes of the robot and the database's object: ``(scene, grasp_scene)``.
+
+    ``grasp_scene`` leaves the fingers out of the arm–object pairs (they touch when grasping).
+    """
+    mesh = db.mesh()
+    return CollisionScene(robot, mesh), CollisionScene(robot, mesh, allow_finger_contact=True)
+
+
+def build_episode(
+    robot: Robot,
+    plan: GraspPlan,
+    scenario: ScenarioConfig,
+    seed: int,
+    duration: float,
+    *,
+    perception: Any = None,
+) -> Episode:
+    """The world, mission and monitor of one seeded episode (hover at the world origin)."""
+    rng = np.random.default_rng(seed)
+    uav = UavMotion(
+        amplitude=scenario.oscillation, frequency=scenario.frequency,
+        attitude_amplitude=scenario.attitude, seed=int(rng.integers(2**62)),
+    )  # fmt: skip
+    obj = ObjectMotion(
+        T_world_start=scenario.T_body_object, direction=scenario.object_direction, speed=scenario.object_speed
+    )
+    estimates: Any
+    if perception is not None:
+        estimates = PerceptionEstimates(perception, rate=scenario.camera_rate, latency=scenario.latency)
+    else:
+        stream = EstimateStream(
+            noise=PoseNoise(position_std=scenario.noise, rotation_std=scenario.rotation_noise),
+            rate=scenario.camera_rate, latency=scenario.latency, dropout=scenario.dropout,
+            seed=int(rng.integers(2**62)),
+        )  # fmt: skip
+        estimates = TraceEstimates(stream.generate(lambda t: relative_pose(uav, obj, t), duration))
+    return Episode(
+        uav=uav,
+        obj=obj,
+        estimates=estimates,
+        lag=ArmLag(time_constant=scenario.lag, closing_time=scenario.closing_time),
+        mission=Mission(MissionConfig(watchdog_timeout=scenario.watchdog)),
+        monitor=FallbackMonitor(plan, scenario.fallback),
+        seed=seed,
+    )
+
+
+def simulate(
+    robot: Robot,
+    db: GraspDatabase,
+    scenario: ScenarioConfig | None = None,
+    *,
+    episodes: int = 10,
+    seed: int = 0,
+    config: SimConfig | None = None,
+    plan: GraspPlan | None = None,
+    scenes: tuple[CollisionScene, CollisionScene] | None = None,
+    perception: bool = False,
+) -> tuple[SimulationResult, GraspPlan]:
+    """Run ``episodes`` seeded episodes of one scenario (episode ``i`` uses seed ``seed + i``).
+
+    The grasps are planned once for the nominal object pose (unless ``plan`` is given); every
+    episode starts a fresh mission and fallback monitor on that plan.
+
+    Returns:
+        ``(result, plan)``.
+
+    Raises:
+        ConfigError: ``episodes`` < 1, or the plan has no grasp (its reason in the message).
+    """
+    if episodes < 1:
+        raise ConfigError("episodes", f"must be >= 1, got {episodes}")
+    scenario = scenario or ScenarioConfig()
+    config = config or SimConfig()
+    scene, grasp_scene = scenes or make_scenes(robot, db)
+    if plan is None:
+        plan = plan_grasps(robot, db, scenario.T_body_object, robot.home, PlannerConfig(), scene=scene)
+    target = GraspTarget.from_plan(plan)  # raises with why_empty when the plan is empty
+    results: list[EpisodeResult] = []
+    for i in range(episodes):
+        tracker = _perception(db, seed + i) if perception else None
+        episode = build_episode(robot, plan, scenario, seed + i, config.duration, perception=tracker)
+        results.append(run_episode(robot, db, episode, target, config, scene=scene, grasp_scene=grasp_scene))
+    return SimulationResult(tuple(results)), plan
+
+
+def _perception(db: GraspDatabase, seed: int) -> Any:
+    from graspkit.perception import SimulatedPerception
+
+    return SimulatedPerception(db.mesh(), seed=seed)
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """What :func:`run_demo` produced."""
+
+    result: SimulationResult
+    plan: GraspPlan
+    plot: Path | None
+    record: Path | None
+    seconds: dict[str, float]
+
+
+def load_database(name_or_path: str, gripper: str = "strong") -> GraspDatabase:
+    """A ``.gkdb`` file, or the database of a bundled object (or mesh file) for ``gripper``.
+
+    For an object the bundled database is used when it was built from the current mesh with the
+    default parameters; otherwise one is built once and cached (``graspkit.database.cached``).
+    """
+    path = Path(name_or_path)
+    if path.suffix == ".gkdb":
+        return GraspDatabase.load(path)
+    from graspkit.assets import object_mesh
+    from graspkit.database import cached
+    from graspkit.gripper import load_gripper
+    from graspkit.mesh import load_mesh
+
+    return cached(load_mesh(object_mesh(name_or_path)), load_gripper(gripper))
+
+
+def run_demo(
+    out_dir: str | Path = "graspkit-demo",
+    *,
+    robot_name: str = "aerial_dual_arm_4dof",
+    object_name: str = "crawler",
+    episodes: int = 5,
+    seed: int = 0,
+    scenario: ScenarioConfig | None = None,
+) -> DemoResult:
+    """Load (or build and cache) the database, plan, run seeded episodes, write plot and record."""
+    from graspkit.robot import load_robot
+    from graspkit.simulator import plot_joints, save_record
+
+    seconds: dict[str, float] = {}
+    t0 = time.perf_counter()
+    robot = load_robot(robot_name)
+    db = load_database(object_name, robot.arm(robot.arm_names[0]).gripper or "strong")
+    scenes = make_scenes(robot, db)
+    seconds["load"] = time.perf_counter() - t0
+    scenario = scenario or ScenarioConfig()
+    t0 = time.perf_counter()
+    plan = plan_grasps(robot, db, scenario.T_body_object, robot.home, PlannerConfig(), scene=scenes[0])
+    seconds["plan"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result, plan = simulate(robot, db, scenario, episodes=episodes, seed=seed, config=SimConfig(record=True),
+                            plan=plan, scenes=scenes)  # fmt: skip
+    seconds["simulate"] = time.perf_counter() - t0
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    shown = next((e for e in result.episodes if e.switches), result.episodes[0])
+    plot = plot_joints(out / "joints.png", robot, shown, title=f"{object_name}: joints of episode seed {shown.seed}")
+    record = save_record(out / "episodes.npz", robot, result.episodes, object_name=object_name)
+    return DemoResult(result=result, plan=plan, plot=plot, record=record, seconds=seconds)
+
+
+__all__ = [
+    "DEFAULT_OBJECT_POSE",
+    "DemoResult",
+    "ScenarioConfig",
+    "build_episode",
+    "load_database",
+    "make_scenes",
+    "run_demo",
+    "simulate",
+]

@@ -1,0 +1,607 @@
+"""Kinematic closed-loop simulation of a grasp mission: one loop, metrics, record file, Fig. 15.
+
+:func:`run_episode` owns the loop the servo does not (one tick per ``ServoConfig.dt``): the UAV
+body and the object move, pose estimates arrive late and noisy, the mission machines are driven
+with the paper's signals, the fallback monitor re-checks the grasp, :func:`~graspkit.servo.servo_step`
+commands the arms, and the arms follow with a first-order lag while the grippers take their
+closing time. Success is judged against the *true* object pose (:func:`grasp_success`).
+
+Layering: the world models (``graspkit.scenario``), the mission machines (``graspkit.mission``) and
+the fallback monitor (``graspkit.fallback``) sit in this module's own layer, so they are passed in
+through an :class:`Episode` (duck-typed: the attributes used are listed there) and never
+imported. ``graspkit.demo.build_episode`` assembles the standard one; ``graspkit.demo.simulate``
+runs seeded batches.
+
+Record file (``save_record``, ``graspkit simulate --record``): see ``docs/servo.md``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graspkit.errors import ConfigError
+from graspkit.perception.ekf import EkfConfig, ekf_init, ekf_predict, ekf_update
+from graspkit.robot import Robot
+from graspkit.servo import GraspTarget, Phase, ServoConfig, ServoState, servo_step
+from graspkit.transforms import invert, transform_points
+from graspkit.typed import FloatArray, Transform
+
+#: mission machine states in which the servo drives the arms toward the grasp
+_PLANNER_SERVOING = ("approaching", "grasping")
+
+
+# --- estimate sources -------------------------------------------------------------------------------
+
+
+class TraceEstimates:
+    """Estimates from a precomputed trace (``graspkit.scenario.EstimateTrace``)."""
+
+    def __init__(self, trace: Any) -> None:
+        self.trace = trace
+
+    def poll(self, t: float, dt: float, T_body_object: Transform, T_body_camera: Transform) -> list[tuple[float, Transform]]:
+        """The ``(capture time [s], T_body_object)`` estimates arriving in ``(t − dt, t]``."""
+        idx = self.trace.arrived_between(t - dt, t)
+        return [(float(self.trace.capture_times[i]), np.asarray(self.trace.T_body_object[i])) for i in idx]
+
+
+class PerceptionEstimates:
+    """Estimates rendered and tracked live (``graspkit.perception.SimulatedPerception``).
+
+    A frame is taken at ``rate`` from the true camera-frame pose; its estimate is delivered
+    ``latency`` seconds later (a tracker that lost the object delivers nothing).
+    """
+
+    def __init__(self, perception: Any, rate: float = 30.0, latency: float = 0.03) -> None:
+        if not (rate > 0 and latency >= 0):
+            raise ConfigError("PerceptionEstimates", f"need rate > 0 and latency >= 0, got {rate}, {latency}")
+        self.perception = perception
+        self.rate = float(rate)
+        self.latency = float(latency)
+        self._next = 0.0
+        self._queue: list[tuple[float, float, Transform]] = []
+        self.frames = 0
+        self.found = 0
+
+    def poll(self, t: float, dt: float, T_body_object: Transform, T_body_camera: Transform) -> list[tuple[float, Transform]]:
+        """Capture a frame when one is due; the ``(capture time, T_body_object)`` estimates due now."""
+        if t + 1e-12 >= self._next:
+            self._next += 1.0 / self.rate
+            est = self.perception.observe(invert(T_body_camera) @ T_body_object, t)
+            self.frames += 1
+            if est.found:
+                self.found += 1
+                self._queue.append((t + self.latency, t, T_body_camera @ np.asarray(est.T_camera_object)))
+        out = []
+        while self._queue and self._queue[0][0] <= t + 1e-12:
+            _, stamp, T = self._queue.pop(0)
+            out.append((stamp, T))
+        return out
+
+
+class PoseFilter:
+    """Constant-velocity EKF over the arriving estimates (``graspkit.perception.ekf``).
+
+    It removes the estimates' latency (the pose is predicted to the current tick) and gives the
+    servo the relative velocity for its feed-forward; it also averages the noise down.
+    """
+
+    def __init__(self, config: EkfConfig) -> None:
+        self.config = config
+        self.state: Any = None
+        self.rejected = 0
+
+    def update(self, T_body_object: Transform, stamp: float) -> None:
+        """Fuse one estimate captured at ``stamp`` [s]."""
+        if self.state is None:
+            self.state = ekf_init(T_body_object, stamp, self.config)
+            return
+        predicted = ekf_predict(self.state, max(stamp, self.state.stamp), self.config)
+        self.state, accepted, _ = ekf_update(predicted, T_body_object, self.config)
+        self.rejected += int(not accepted)
+
+    def at(self, t: float) -> tuple[Transform, FloatArray]:
+        """Pose and twist ``[v, ω]`` predicted at ``t`` [s] (the state itself is unchanged)."""
+        s = ekf_predict(self.state, max(t, self.state.stamp), self.config)
+        return np.asarray(s.T_camera_object), np.asarray(s.velocity)
+
+
+# --- configuration and results ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimConfig:
+    """Settings of :func:`run_episode`.
+
+    Attributes:
+        duration: longest episode [s]; no grasp by then is a failure.
+        servo: servo settings (its ``dt`` is the loop period; the default leads the target by
+            the arm lag plus a tick, 0.08 s).
+        filter: pose filter of the estimates (None: the servo gets the raw latest estimate
+            and no velocity).
+        check_period: period of the synchronous fallback checks [s].
+        contact_tolerance: largest distance of a real contact from its planned place on the
+            fingers for a successful grasp [m].
+        clearance_range: safe-volume clearance is measured up to this distance [m] (farther
+            reads as this value; the broad phase skips far pairs).
+        record: keep per-tick traces in the result (for the record file and the plot).
+        stop_at: time of a scripted emergency stop [s], or None.
+    """
+
+    duration: float = 6.0
+    servo: ServoConfig = field(default_factory=lambda: ServoConfig(lead_time=0.08))
+    filter: EkfConfig | None = field(default_factory=lambda: EkfConfig(acceleration_noise=1.0, position_noise=0.005))
+    check_period: float = 0.1
+    contact_tolerance: float = 0.01
+    clearance_range: float = 0.1
+    record: bool = False
+    stop_at: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("duration", "check_period", "contact_tolerance", "clearance_range"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"SimConfig.{name}", f"must be > 0, got {value}")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Episode:
+    """One episode's world and mission, built by ``graspkit.demo.build_episode`` or by hand.
+
+    Attributes:
+        uav: has ``T_world_body(t) -> (4, 4)`` (``graspkit.scenario.UavMotion``).
+        obj: has ``T_world_object(t) -> (4, 4)`` (``graspkit.scenario.ObjectMotion``).
+        estimates: has ``poll(t, dt, T_body_object, T_body_camera) -> [(stamp, T_body_object)]``,
+            the estimates arriving this tick
+            (:class:`TraceEstimates`, :class:`PerceptionEstimates`).
+        lag: has ``step(q, q_cmd, dt)``, ``gripper_step(c, close, dt)`` and ``time_constant``
+            (``graspkit.scenario.ArmLag``).
+        mission: has ``emit(signal, t)``, ``step(t, estimate=)``, ``arms_should_home(t)`` and
+            ``states`` (``graspkit.mission.Mission``).
+        monitor: has ``current``, ``publish(t, T, q)``, ``check(t)``, ``freeze()`` and
+            ``events`` (``graspkit.fallback.FallbackMonitor``), or None (no fallback).
+        seed: the episode's seed (reported).
+    """
+
+    uav: Any
+    obj: Any
+    estimates: Any
+    lag: Any
+    mission: Any
+    monitor: Any = None
+    seed: int = 0
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class EpisodeResult:
+    """Outcome and metrics of one episode.
+
+    Attributes:
+        seed: the episode's seed.
+        success: the gripper closed with the fingers at the planned contacts (true pose).
+        time_to_grasp: time the grippers finished closing [s] (NaN when they did not).
+        switches: grasp switches by the fallback monitor.
+        min_clearance: smallest arm–airframe/safe-volume distance over the episode [m]
+            (capped at ``SimConfig.clearance_range``; negative is an intrusion).
+        max_joint_speed: largest actual arm joint speed [rad/s].
+        max_speed_ratio: largest actual joint speed over its limit.
+        limit_violations: ticks with a joint outside its limits or faster than its limit.
+        intrusions: ticks with an arm inside the airframe or safe volume.
+        contact_error: largest distance of a real contact from its planned place [m] (NaN
+            without a grasp).
+        reason: ``grasped``, ``missed`` (closed off the contacts), ``timeout`` or ``stopped``.
+        events: the monitor's switch events.
+        final_key: the grasp executed at the end.
+        trace: per-tick arrays when recorded (see :func:`save_record`), else None.
+    """
+
+    seed: int
+    success: bool
+    time_to_grasp: float
+    switches: int
+    min_clearance: float
+    max_joint_speed: float
+    max_speed_ratio: float
+    limit_violations: int
+    intrusions: int
+    contact_error: float
+    reason: str
+    events: tuple[Any, ...] = ()
+    final_key: tuple[Any, ...] | None = None
+    trace: dict[str, Any] | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly metrics (no trace)."""
+        return {
+            "seed": int(self.seed),
+            "success": bool(self.success),
+            "time_to_grasp": None if not np.isfinite(self.time_to_grasp) else round(float(self.time_to_grasp), 4),
+            "switches": int(self.switches),
+            "min_clearance": round(float(self.min_clearance), 5),
+            "max_joint_speed": round(float(self.max_joint_speed), 4),
+            "max_speed_ratio": round(float(self.max_speed_ratio), 4),
+            "limit_violations": int(self.limit_violations),
+            "intrusions": int(self.intrusions),
+            "contact_error": None if not np.isfinite(self.contact_error) else round(float(self.contact_error), 5),
+            "reason": self.reason,
+            "events": [e.to_dict() for e in self.events],
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """Episodes of one batch and their totals."""
+
+    episodes: tuple[EpisodeResult, ...]
+
+    @property
+    def success_rate(self) -> float:
+        """Fraction of successful episodes."""
+        return float(np.mean([e.success for e in self.episodes])) if self.episodes else 0.0
+
+    @property
+    def switches(self) -> int:
+        """Grasp switches over all episodes."""
+        return int(sum(e.switches for e in self.episodes))
+
+    @property
+    def limit_violations(self) -> int:
+        """Joint-limit and speed-limit violations (ticks) over all episodes."""
+        return int(sum(e.limit_violations for e in self.episodes))
+
+    @property
+    def intrusions(self) -> int:
+        """Safe-volume intrusions (ticks) over all episodes."""
+        return int(sum(e.intrusions for e in self.episodes))
+
+    @property
+    def min_clearance(self) -> float:
+        """Smallest safe-volume clearance over all episodes [m]."""
+        return float(min((e.min_clearance for e in self.episodes), default=np.inf))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``--json`` object of ``graspkit simulate``."""
+        return {
+            "episodes": [e.to_dict() for e in self.episodes],
+            "success_rate": self.success_rate,
+            "switches": self.switches,
+            "limit_violations": self.limit_violations,
+            "min_clearance": round(self.min_clearance, 5),
+            "intrusions": self.intrusions,
+        }
+
+
+# --- success ---------------------------------------------------------------------------------------
+
+
+def planned_contacts_tcp(db: Any, target: GraspTarget, candidates: Sequence[tuple[int, bool]]) -> FloatArray:
+    """Where each arm's two contacts should sit in its TCP frame: ``(n_arms, 2, 3)`` [m].
+
+    The TCP is the midpoint of the contacts with y along ``p1 − p0`` (``docs/conventions.md``), so
+    the planned places are ``(0, ∓w/2, 0)``; a flipped grasp swaps them.
+    """
+    pts = np.asarray(db.candidates.points)
+    out = np.empty((len(target.arms), 2, 3))
+    for k, (cand, _flip) in enumerate(candidates):
+        # the exact planned places: the contacts seen from the planned TCP
+        out[k] = transform_points(invert(target.T_object_tcp[k]), pts[cand])
+    return out
+
+
+def grasp_success(
+    robot: Robot,
+    db: Any,
+    target: GraspTarget,
+    q: FloatArray,
+    T_body_object: Transform,
+    open_aperture: FloatArray,
+    tolerance: float,
+) -> tuple[bool, float]:
+    """Whether a closed grasp holds the object as planned, and the largest contact error [m].
+
+    Each arm's contacts (from the database, at the true object pose) must be within
+    ``tolerance`` of their planned places on the fingers (in the actual TCP frame), on opposite
+    sides of the closing axis, and inside the aperture the fingers opened to.
+    """
+    pts = np.asarray(db.candidates.points)
+    planned = planned_contacts_tcp(db, target, target.key)
+    worst = 0.0
+    ok = True
+    for k, arm in enumerate(target.arms):
+        cand = int(target.key[k][0])
+        T_tcp_object = invert(robot.tcp_pose(arm, q)) @ np.asarray(T_body_object)
+        real = transform_points(T_tcp_object, pts[cand])
+        err = float(np.max(np.linalg.norm(real - planned[k], axis=1)))
+        worst = max(worst, err)
+        inside = bool(np.all(np.abs(real[:, 1]) <= open_aperture[k] / 2 + 1e-9))
+        opposite = bool(real[0, 1] * real[1, 1] < 0)
+        ok &= err <= tolerance and inside and opposite
+    return ok, worst
+
+
+# --- the loop ---------------------------------------------------------------------------------------
+
+
+def _state(mission: Any, machine: str) -> str:
+    return str(mission.states[machine])
+
+
+def run_episode(
+    robot: Robot,
+    db: Any,
+    episode: Episode,
+    target: GraspTarget,
+    config: SimConfig,
+    *,
+    scene: Any = None,
+    grasp_scene: Any = None,
+) -> EpisodeResult:
+    """Simulate one episode from hover to grasp (or timeout).
+
+    Args:
+        robot: the robot.
+        db: the object's grasp database (contact points for the success test).
+        episode: world models, mission and monitor.
+        target: the grasp to start with (the monitor's current one takes over when given).
+        config: loop settings.
+        scene: collision scene (object and airframe) for the servo's QP dampers and the
+            clearance metric.
+        grasp_scene: the same scene with finger contact allowed, used while closing in.
+
+    Returns:
+        :class:`EpisodeResult`.
+    """
+    sc = config.servo
+    dt = sc.dt
+    mission, monitor, lag = episode.mission, episode.monitor, episode.lag
+    n_ticks = int(np.floor(config.duration / dt + 1e-9)) + 1
+    arm_q = np.concatenate([robot.arm_q_indices(a) for a in robot.arm_names])
+    arm_v = np.concatenate([robot.arm_v_indices(a) for a in robot.arm_names])
+    vmax = robot.velocity_limit[arm_v]
+    tau = float(getattr(lag, "time_constant", 0.0))
+    T_body_camera = robot.frame_pose(robot.camera_frame, robot.home) if robot.camera_frame else np.eye(4)
+
+    q = robot.home.copy()
+    closure = np.zeros(len(target.arms))
+    open_aperture = np.array([float(np.sum(q[robot.finger_q_indices(a)])) for a in target.arms])
+    state = ServoState.initial(robot, q)
+    for signal in ("start", "take_off_done", "reached"):
+        mission.emit(signal, 0.0)
+    found = False
+    latest: Transform | None = None
+    pose_filter = PoseFilter(config.filter) if config.filter is not None else None
+    next_check = 0.0
+    held: Transform | None = None
+    min_clear = np.inf
+    max_speed = max_ratio = 0.0
+    violations = intrusions = 0
+    success, reason, t_grasp, contact_err = False, "timeout", np.nan, np.nan
+    rec: dict[str, list[Any]] = {k: [] for k in ("time", "q", "q_cmd", "T_world_body", "T_world_object",
+                                                 "T_body_object_estimate", "phase", "grasp_key", "closure")}  # fmt: skip
+
+    for k in range(n_ticks):
+        t = k * dt
+        T_wb = np.asarray(episode.uav.T_world_body(t))
+        T_wo = T_wb @ held if held is not None else np.asarray(episode.obj.T_world_object(t))
+        T_bo = invert(T_wb) @ T_wo
+        batch = episode.estimates.poll(t, dt, T_bo, T_body_camera)
+        arrived = bool(batch)
+        for stamp, T_est in batch:
+            latest = T_est
+            if pose_filter is not None:
+                pose_filter.update(T_est, stamp)
+        twist = None
+        if latest is None:
+            estimate = None
+        elif pose_filter is not None:
+            estimate, twist = pose_filter.at(t)
+        else:
+            estimate = latest
+        if arrived and not found:
+            found = True
+            mission.emit("found", t)
+            mission.emit("grasps_ready", t)  # the plan was made for this object beforehand
+            mission.emit("near", t)  # the simulated UAV hovers within the arms' range
+        mission.step(t, estimate=arrived)
+        if config.stop_at is not None and t >= config.stop_at and _state(mission, "arms") != "emergency_stop":
+            mission.emit("e_stop", t)
+        stop = _state(mission, "arms") == "emergency_stop"
+        home = bool(mission.arms_should_home(t))
+
+        if monitor is not None and estimate is not None:
+            monitor.publish(t, estimate, q)
+            if t + 1e-12 >= next_check and state.phase in (Phase.APPROACH, Phase.CLOSE_IN):
+                next_check = t + config.check_period
+                result = monitor.check(t)
+                if result is not None and result.event is not None:
+                    mission.emit("unreachable", t)
+        grasp = monitor.current if monitor is not None else target
+        active = _state(mission, "planner") in _PLANNER_SERVOING or state.phase in (Phase.CLOSE, Phase.HOLD)
+        use_scene = grasp_scene if state.phase in (Phase.CLOSE_IN, Phase.CLOSE) and grasp_scene is not None else scene
+        before = state.phase
+        state = state.sensed(q, closure=closure, t=t)
+        cmd, state = servo_step(
+            robot, state, grasp if active else None, estimate if active else None, sc,
+            scene=use_scene, home=home, stop=stop, estimate_velocity=twist if active else None,
+        )  # fmt: skip
+        if before is Phase.APPROACH and cmd.phase is Phase.CLOSE_IN:
+            mission.emit("in_approach", t)
+        if cmd.phase is Phase.CLOSE and monitor is not None:
+            monitor.freeze()
+        if cmd.phase not in (Phase.CLOSE, Phase.HOLD):
+            open_aperture = cmd.aperture.copy()
+
+        # the world: arms lag their command, grippers close at their own pace
+        q_next = np.asarray(lag.step(q, cmd.q_cmd, dt))
+        closing = np.asarray(cmd.gripper_close, dtype=bool)
+        closure = np.asarray(lag.gripper_step(closure, closing, dt), dtype=float)
+        if closing.any():
+            for j, arm in enumerate(target.arms if state.target is None else state.target.arms):
+                a = (1.0 - closure[j]) * open_aperture[j] + closure[j] * cmd.aperture[j]
+                q_next = robot.set_aperture(q_next, arm, float(a))
+
+        # metrics of this tick: the lag's fastest instant is the tick's start, |q_cmd − q| / τ
+        gap = np.abs(cmd.q_cmd[arm_q] - q[arm_q])
+        speed = gap / tau if tau > 0 else np.abs(q_next[arm_q] - q[arm_q]) / dt
+        max_speed = max(max_speed, float(speed.max()))
+        ratio = float(np.max(speed / vmax))
+        max_ratio = max(max_ratio, ratio)
+        if ratio > 1.0 + 1e-6 or not robot.within_limits(q_next):
+            violations += 1
+        if scene is not None:
+            d = scene.distances(q_next, T_bo, pairs=("airframe",), max_distance=config.clearance_range)
+            clear = min(d.minimum, config.clearance_range)
+            min_clear = min(min_clear, clear)
+            intrusions += int(clear < 0)
+        if config.record:
+            rec["time"].append(t)
+            rec["q"].append(q.copy())
+            rec["q_cmd"].append(cmd.q_cmd.copy())
+            rec["T_world_body"].append(T_wb)
+            rec["T_world_object"].append(T_wo)
+            rec["T_body_object_estimate"].append(np.full((4, 4), np.nan) if estimate is None else estimate)
+            rec["phase"].append(cmd.phase.value)
+            rec["grasp_key"].append(_key_text(cmd.key))
+            rec["closure"].append(closure.copy())
+        q = q_next
+
+        if stop and config.stop_at is not None:
+            reason = "stopped"
+        if cmd.phase is Phase.HOLD and state.target is not None:
+            # the grippers have closed: judge the grasp on the true pose, then the object is held
+            success, contact_err = grasp_success(
+                robot, db, state.target, q, T_bo, open_aperture, config.contact_tolerance
+            )
+            reason = "grasped" if success else "missed"
+            t_grasp = t
+            mission.emit("grasped", t)
+            held = T_bo
+            break
+
+    events = tuple(monitor.events) if monitor is not None else ()
+    trace: dict[str, Any] | None = None
+    if config.record:
+        trace = {k: np.asarray(v) for k, v in rec.items()}
+        trace["events"] = events
+    return EpisodeResult(
+        seed=episode.seed, success=success, time_to_grasp=t_grasp, switches=len(events),
+        min_clearance=float(min_clear) if np.isfinite(min_clear) else config.clearance_range,
+        max_joint_speed=max_speed, max_speed_ratio=max_ratio, limit_violations=violations,
+        intrusions=intrusions, contact_error=contact_err, reason=reason, events=events,
+        final_key=state.key, trace=trace,
+    )  # fmt: skip
+
+
+def _key_text(key: tuple[Any, ...] | None) -> str:
+    return "" if key is None else json.dumps([[int(c), bool(f)] for c, f in key])
+
+
+# --- record and plot --------------------------------------------------------------------------------
+
+
+def save_record(path: str | Path, robot: Robot, results: Sequence[EpisodeResult], *, object_name: str = "") -> Path:
+    """Write the per-tick traces of recorded episodes to an ``.npz`` file (keys in docs/servo.md).
+
+    Raises:
+        ConfigError: no episode was recorded (run with ``SimConfig(record=True)``).
+    """
+    recorded = [r for r in results if r.trace is not None]
+    if not recorded:
+        raise ConfigError("record", "no episode carries a trace; simulate with SimConfig(record=True)")
+    cat: dict[str, list[Any]] = {}
+    ev: dict[str, list[Any]] = {"event_t": [], "event_episode": [], "event_from": [], "event_to": [], "event_reason": []}
+    for i, r in enumerate(recorded):
+        trace: dict[str, Any] = r.trace  # type: ignore[assignment]
+        n = len(trace["time"])
+        for key, value in trace.items():
+            if key != "events":
+                cat.setdefault(key, []).append(value)
+        cat.setdefault("episode", []).append(np.full(n, i, dtype=np.int64))
+        for e in trace["events"]:
+            ev["event_t"].append(e.t)
+            ev["event_episode"].append(i)
+            ev["event_from"].append(_key_text(e.from_key))
+            ev["event_to"].append(_key_text(e.to_key))
+            ev["event_reason"].append(e.reason)
+    arrays: dict[str, Any] = {k: np.concatenate(v) for k, v in cat.items()}
+    arrays["event_t"] = np.asarray(ev["event_t"], dtype=float)
+    arrays["event_episode"] = np.asarray(ev["event_episode"], dtype=np.int64)
+    for key in ("event_from", "event_to", "event_reason"):
+        arrays[key] = np.asarray(ev[key], dtype=str)
+    arrays["phase"] = arrays["phase"].astype(str)
+    arrays["grasp_key"] = arrays["grasp_key"].astype(str)
+    arrays["seed"] = np.array([r.seed for r in recorded], dtype=np.int64)
+    arrays["success"] = np.array([r.success for r in recorded], dtype=bool)
+    arrays["joint_names"] = np.asarray(robot.joint_names, dtype=str)
+    arrays["arm_names"] = np.asarray(robot.arm_names, dtype=str)
+    arrays["arm_q_indices"] = np.stack([robot.arm_q_indices(a) for a in robot.arm_names])
+    arrays["robot"] = np.asarray(robot.name)
+    arrays["object"] = np.asarray(object_name)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **arrays)
+    return path
+
+
+def plot_joints(path: str | Path, robot: Robot, result: EpisodeResult, *, title: str = "") -> Path:
+    """Fig. 15: target (dashed) and actual (solid) joints of both arms, with the grasp switches.
+
+    Raises:
+        ConfigError: the episode was not recorded.
+    """
+    if result.trace is None:
+        raise ConfigError("plot", "the episode carries no trace; simulate with SimConfig(record=True)")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr = result.trace
+    t = tr["time"]
+    arms = robot.arm_names
+    fig, axes = plt.subplots(len(arms), 1, figsize=(9, 2.8 * len(arms)), sharex=True, squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, arm in zip(axes[:, 0], arms):
+        for j, qi in enumerate(robot.arm_q_indices(arm)):
+            c = colours[j % len(colours)]
+            name = robot.joint_names[qi]
+            ax.plot(t, tr["q_cmd"][:, qi], "--", color=c, lw=1.2, label=f"{name} target")
+            ax.plot(t, tr["q"][:, qi], "-", color=c, lw=1.6, label=f"{name} actual")
+        for e in result.events:
+            ax.axvline(e.t, color="k", ls=":", lw=1.2)
+            ax.text(e.t, ax.get_ylim()[1], " switch", va="top", fontsize=8)
+        if np.isfinite(result.time_to_grasp):
+            ax.axvline(result.time_to_grasp, color="g", ls="-.", lw=1.0)
+        ax.set_ylabel(f"{arm} joints [rad]")
+        ax.legend(fontsize=7, ncol=4, loc="lower right")
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(title or f"joint targets (dashed) and actual joints (solid), seed {result.seed}")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+__all__ = [
+    "Episode",
+    "EpisodeResult",
+    "PerceptionEstimates",
+    "PoseFilter",
+    "SimConfig",
+    "SimulationResult",
+    "TraceEstimates",
+    "grasp_success",
+    "planned_contacts_tcp",
+    "plot_joints",
+    "run_episode",
+    "save_record",
+]
