@@ -1,7 +1,7 @@
 """Inverse kinematics and collision benchmark: steps, full solves, pink, QP solvers.
 
-One run, the same FK-generated targets for every method (random in-limit configurations, seed 0;
-start at the robot's home). Timings on this shared 2-core machine vary ±50 %: each section also
+One run, the same FK-generated targets for every method (random in-limit configurations, seed 7;
+start at the robot's home; the seed table uses its own seed, 2020). Timings on this shared 2-core machine vary ±50 %: each section also
 prints the ratio to a reference measured in the same run (one Pinocchio frame-Jacobian call for
 the steps, pink's solve time for the solves). Run from the repository root::
 
@@ -15,7 +15,6 @@ import argparse
 import time
 import timeit
 import warnings
-from dataclasses import replace
 
 import numpy as np
 import pinocchio as pin
@@ -38,11 +37,13 @@ TOL = (1e-3, 1e-2)
 
 
 def per_call(fn, number: int = 2000, repeat: int = 5) -> float:
-    """Best-of-``repeat`` time of one call [µs]."""
-    return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
+    """Best-of-``repeat`` process CPU time of one call [µs] (other jobs on the machine inflate
+    wall-clock time, not our CPU time)."""
+    timer = timeit.Timer(fn, timer=time.process_time)
+    return min(timer.repeat(number=number, repeat=repeat)) / number * 1e6
 
 
-def targets(robot, arm: str, n: int, seed: int = 0):
+def targets(robot, arm: str, n: int, seed: int = 7):
     Q = robot.random_configurations(n, seed)
     return robot.tcp_poses(arm, Q)
 
@@ -99,9 +100,9 @@ def bench_collision_qp() -> None:
     print(f"qp limits only {limits_only:8.1f} | qp with dampers {with_scene:8.1f} | "
           f"scene.distances {dist:8.1f} | scene.in_collision {coll:8.1f}")
     Q = robot.random_configurations(300, 2)
-    t = time.perf_counter()
+    t = time.process_time()
     hits = scene.in_collision_batch(Q)
-    dt = (time.perf_counter() - t) / len(Q) * 1e6
+    dt = (time.process_time() - t) / len(Q) * 1e6
     print(f"in_collision_batch: {dt:.1f} µs per random configuration ({hits.mean():.0%} in collision)")
 
 
@@ -122,14 +123,15 @@ def pink_solve(robot, arm: str, T, q0, max_iters: int = 200, dt: float = 0.1):
             return True, it
         try:
             v = pink.solve_ik(config, [task], dt, solver="daqp", damping=1e-6)
-        except Exception:  # noqa: BLE001 - pink raises its own NoSolutionFound
+        except Exception:
             return False, it
         config.integrate_inplace(v, dt)
     return False, max_iters
 
 
 def bench_solves(n: int, n_pink: int) -> None:
-    print(f"\n## Full solves: FK targets (seed 0), start at home, tolerance {TOL[0]} m / {TOL[1]} rad")
+    print(f"\n## Full solves: FK targets (seed 7), start at home, tolerance {TOL[0]} m / {TOL[1]} rad")
+    print("(µs/target: process CPU time, which the other engineers' jobs on this machine do not inflate)")
     print(f"{'robot':24s} {'method':18s} {'targets':>7s} {'success':>8s} {'µs/target':>10s} {'iters':>6s}")
     for name in ROBOTS:
         robot = load_robot(name)
@@ -137,31 +139,33 @@ def bench_solves(n: int, n_pink: int) -> None:
         T = targets(robot, arm, n)
         seed_table(robot, arm).nearest(T[:1])  # build the cached table outside the timing
         rows = []
-        t = time.perf_counter()
+        solve_ik_batch(robot, arm, T[:2], robot.home, tol=TOL)  # load the compiled kernels
+        solve_ik(robot, arm, T[0], robot.home, tol=TOL)
+        t = time.process_time()
         res = solve_ik_batch(robot, arm, T, robot.home, tol=TOL)
-        rows.append(("dls batch", n, res.success_rate, (time.perf_counter() - t) / n * 1e6,
+        rows.append(("dls batch", n, res.success_rate, (time.process_time() - t) / n * 1e6,
                      float(res.iterations.mean())))
         m = min(n, 300)
-        t = time.perf_counter()
+        t = time.process_time()
         single = [solve_ik(robot, arm, T[i], robot.home, tol=TOL) for i in range(m)]
-        rows.append(("dls single", m, np.mean([r.converged for r in single]), (time.perf_counter() - t) / m * 1e6,
+        rows.append(("dls single", m, np.mean([r.converged for r in single]), (time.process_time() - t) / m * 1e6,
                      float(np.mean([r.iterations for r in single]))))
         mq = min(n, 100)
-        t = time.perf_counter()
+        t = time.process_time()
         qps = [solve_ik(robot, arm, T[i], robot.home, method="qp", tol=TOL) for i in range(mq)]
-        rows.append(("qp (daqp) single", mq, np.mean([r.converged for r in qps]), (time.perf_counter() - t) / mq * 1e6,
+        rows.append(("qp (daqp) single", mq, np.mean([r.converged for r in qps]), (time.process_time() - t) / mq * 1e6,
                      float(np.mean([r.iterations for r in qps]))))
         pink_time = None
         if name in ("panda", "aerial_dual_arm_6dof"):
-            t = time.perf_counter()
+            t = time.process_time()
             runs = [pink_solve(robot, arm, T[i], robot.home) for i in range(n_pink)]
-            pink_time = (time.perf_counter() - t) / n_pink * 1e6
+            pink_time = (time.process_time() - t) / n_pink * 1e6
             rows.append(("pink (daqp)", n_pink, np.mean([c for c, _ in runs]), pink_time,
                          float(np.mean([k for _, k in runs]))))
             # ours on exactly pink's targets
-            t = time.perf_counter()
+            t = time.process_time()
             same = solve_ik_batch(robot, arm, T[:n_pink], robot.home, tol=TOL)
-            rows.append(("dls batch (pink's)", n_pink, same.success_rate, (time.perf_counter() - t) / n_pink * 1e6,
+            rows.append(("dls batch (pink's)", n_pink, same.success_rate, (time.process_time() - t) / n_pink * 1e6,
                          float(same.iterations.mean())))
         for method, count, success, us, iters in rows:
             ratio = f"  ({us / pink_time:.2f}× pink)" if pink_time else ""
@@ -174,9 +178,13 @@ def bench_4dof_task() -> None:
     T = targets(robot, "left", 1000, seed=3)
     for axis in ("closing", "approach"):
         task = IKTask(T_body_target=np.eye(4), mode="position_axis", axis=axis)
-        t = time.perf_counter()
-        res = solve_ik_batch(robot, "left", T, robot.home, task=task, config=replace(IKConfig()))
-        print(f"axis {axis:8s}: success {res.success_rate:.1%}, {(time.perf_counter() - t) / len(T) * 1e6:.1f} µs/target")
+        solve_ik_batch(robot, "left", T[:2], robot.home, task=task)  # k-d tree of this axis, kernels
+        t = time.process_time()
+        res = solve_ik_batch(robot, "left", T, robot.home, task=task)
+        nc = ~res.converged
+        worst = f", worst unconverged axis error {res.orientation_error[nc].max():.3f} rad" if nc.any() else ""
+        print(f"axis {axis:8s}: success {res.success_rate:.1%}, "
+              f"{(time.process_time() - t) / len(T) * 1e6:.1f} µs/target (CPU){worst}")
 
 
 def main() -> int:

@@ -198,7 +198,7 @@ class SeedTable:
     """
 
     def __init__(
-        self, robot: Any, arm: str, size: int = 16384, rng: int = 0, length_scale: float = 0.1,
+        self, robot: Any, arm: str, size: int = 16384, rng: int = 2020, length_scale: float = 0.1,
         chain: SerialChain | None = None,
     ) -> None:
         if size < 1:

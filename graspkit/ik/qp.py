@@ -16,6 +16,7 @@ clipped to the box so numerical tolerances of the solver never leave the limits.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -56,30 +57,39 @@ def build_qp(
         ``orientation_error`` (worst arm), ``converged`` and ``distances`` (the constrained pairs).
     """
     dt = config.dt if dt is None else float(dt)
-    q_idx = np.concatenate([robot.arm_q_indices(a) for a in arms])
-    v_idx = np.concatenate([robot.arm_v_indices(a) for a in arms])
+    q_idx, v_idx, lower, upper, vlim = _arm_arrays(robot, tuple(arms))
     n = len(q_idx)
-    Js, es = [], []
     pe_max = re_max = 0.0
     converged = True
-    col = 0
-    for arm, task in zip(arms, tasks):
-        T, J = robot.tcp_pose_and_jacobian(arm, q)
-        e, Jt, pe, re = task_residual(task, T, J)
-        converged &= pe <= config.tol_position and re <= config.tol_orientation
-        pe_max, re_max = max(pe_max, pe), max(re_max, re)
-        block = np.zeros((len(e), n))
-        block[:, col : col + J.shape[1]] = Jt * task.sqrt_weights[:, None]
-        col += J.shape[1]
-        Js.append(block)
-        es.append(e * task.sqrt_weights)
-    Jw = np.vstack(Js)
-    ew = np.concatenate(es)
-    P = Jw.T @ Jw + config.qp_damping * np.eye(n)
-    c = -Jw.T @ ew
-    vmax = config.velocity_scale * robot.velocity_limit[v_idx] * dt
-    lb = np.maximum(robot.lower[q_idx] - q[q_idx], -vmax)
-    ub = np.minimum(robot.upper[q_idx] - q[q_idx], vmax)
+    if len(arms) == 1:  # the common case, without the block bookkeeping
+        T, J = robot.tcp_pose_and_jacobian(arms[0], q)
+        e, Jt, pe_max, re_max = task_residual(tasks[0], T, J)
+        converged = pe_max <= config.tol_position and re_max <= config.tol_orientation
+        sw = tasks[0].sqrt_weights
+        Jw = Jt * sw[:, None]
+        ew = e * sw
+    else:
+        Js, es = [], []
+        col = 0
+        for arm, task in zip(arms, tasks):
+            T, J = robot.tcp_pose_and_jacobian(arm, q)
+            e, Jt, pe, re = task_residual(task, T, J)
+            converged &= pe <= config.tol_position and re <= config.tol_orientation
+            pe_max, re_max = max(pe_max, pe), max(re_max, re)
+            block = np.zeros((len(e), n))
+            block[:, col : col + J.shape[1]] = Jt * task.sqrt_weights[:, None]
+            col += J.shape[1]
+            Js.append(block)
+            es.append(e * task.sqrt_weights)
+        Jw = np.vstack(Js)
+        ew = np.concatenate(es)
+    P = Jw.T @ Jw
+    P.flat[:: n + 1] += config.qp_damping
+    c = -(Jw.T @ ew)
+    q_arm = q[q_idx]
+    vmax = (config.velocity_scale * dt) * vlim
+    lb = np.maximum(lower - q_arm, -vmax)
+    ub = np.minimum(upper - q_arm, vmax)
     G = h = dist = None
     if scene is not None:
         dist = scene.distances(q, T_body_object, arms=tuple(arms), max_distance=config.d_influence)
@@ -87,6 +97,21 @@ def build_qp(
             G, h = _damper_rows(robot, q, v_idx, dist, scene.d_safe, config, dt)
     return dict(P=P, c=c, G=G, h=h, lb=lb, ub=ub, q_indices=q_idx, v_indices=v_idx, position_error=pe_max,
                 orientation_error=re_max, converged=converged, distances=dist)
+
+
+_ARRAYS: weakref.WeakKeyDictionary[Any, dict[tuple[str, ...], tuple[np.ndarray, ...]]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _arm_arrays(robot: Any, arms: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+    """(q indices, v indices, lower, upper, velocity limits) of the arms, cached per robot."""
+    per_robot = _ARRAYS.setdefault(robot, {})
+    if arms not in per_robot:
+        q_idx = np.concatenate([robot.arm_q_indices(a) for a in arms])
+        v_idx = np.concatenate([robot.arm_v_indices(a) for a in arms])
+        per_robot[arms] = (q_idx, v_idx, robot.lower[q_idx], robot.upper[q_idx], robot.velocity_limit[v_idx])
+    return per_robot[arms]
 
 
 def _damper_rows(
@@ -115,7 +140,10 @@ def _damper_rows(
             # nᵀ J_p = nᵀ(J_v − [r]× J_ω) = nᵀJ_v − (r × n)ᵀ J_ω ... with r × n = −n × r
             nrm = dist.normal[sel]
             r = points[sel] - origin
-            rxn = np.cross(r, nrm)
+            rxn = np.empty_like(r)  # r × n written out: np.cross costs ~10 µs per call here
+            rxn[:, 0] = r[:, 1] * nrm[:, 2] - r[:, 2] * nrm[:, 1]
+            rxn[:, 1] = r[:, 2] * nrm[:, 0] - r[:, 0] * nrm[:, 2]
+            rxn[:, 2] = r[:, 0] * nrm[:, 1] - r[:, 1] * nrm[:, 0]
             rows[sel] += sign * (nrm @ J[:3, v_idx] + rxn @ J[3:, v_idx])
     # aim a little above d_safe: the rows are first-order, and a step that ends exactly on
     # d_safe overshoots it by the curvature term
@@ -196,6 +224,7 @@ def qp_step(
     row_of = set() if qp["distances"] is None else set(qp["distances"].pair.tolist())
     step_dt = config.dt if dt is None else float(dt)
     idx = qp["q_indices"]
+    close: list[int] = []
     for _ in range(_GUARD_ROUNDS + 1):
         x = _solve(qp["P"], qp["c"], G, h, qp["lb"], qp["ub"], config.solver)
         if x is None or not np.all(np.isfinite(x)):
@@ -215,18 +244,19 @@ def qp_step(
         G = G2 if G is None else np.vstack([G, G2])
         h = h2 if h is None else np.concatenate([h, h2])
     x = np.asarray(x, dtype=float)
-    if scene is not None:
+    if scene is not None and close:
         # what linearisation still misses (a rotating link's curvature) a backtracking line
         # search removes: d is continuous and q itself is clear, so a short enough step is safe
         for _ in range(_BACKTRACK):
+            x = 0.5 * x
             if not _too_close(scene, q, idx, x, T_body_object, arms):
                 break
-            x = 0.5 * x
         else:
             return IKResult(q.copy(), False, 1, qp["position_error"], qp["orientation_error"], "infeasible")
     q_next = q.copy()
     # q + (q_max − q) can round one ulp past q_max: clip the sum, not only the step
-    q_next[idx] = np.minimum(np.maximum(q[idx] + x, robot.lower[idx]), robot.upper[idx])
+    _, _, lower, upper, _ = _arm_arrays(robot, arms)
+    q_next[idx] = np.minimum(np.maximum(q[idx] + x, lower), upper)
     return IKResult(q_next, False, 1, qp["position_error"], qp["orientation_error"], "step")
 
 

@@ -33,7 +33,7 @@ _SEEDS: weakref.WeakKeyDictionary[Any, dict[str, SeedTable]] = weakref.WeakKeyDi
 
 
 def seed_table(robot: Any, arm: str) -> SeedTable:
-    """The cached :class:`SeedTable` of ``robot``'s arm ``arm`` (16384 configurations, seed 0)."""
+    """The cached :class:`SeedTable` of ``robot``'s arm ``arm`` (16384 configurations, seed 2020)."""
     tables = _SEEDS.setdefault(robot, {})
     if arm not in tables:
         tables[arm] = SeedTable(robot, arm)
