@@ -58,21 +58,26 @@ def bench_steps(n_targets: int) -> None:
     print("\n## Steps (one target, µs per call; ratio to one pin.computeFrameJacobian call)")
     print(f"{'robot':24s} {'ref':>6s} {'dls':>7s} {'qp daqp':>8s} {'qp proxqp':>9s} {'qp osqp':>8s}")
     for name in ROBOTS:
-        robot = load_robot(name)
-        arm = robot.arm_names[0]
-        ref = reference_call(robot, arm)
-        T = targets(robot, arm, 8, seed=1)
-        q = robot.home.copy()
-        task = default_task(T[0], robot.arms[arm].dof)
-        dls = per_call(lambda: dls_step(robot, arm, q, task))
-        qps = {}
-        for solver in ("daqp", "proxqp", "osqp"):
-            cfg = IKConfig(solver=solver)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                qps[solver] = per_call(lambda cfg=cfg: qp_step(robot, arm, q, task, cfg), number=300)
-        print(f"{name:24s} {ref:6.1f} {dls:7.1f} {qps['daqp']:8.1f} {qps['proxqp']:9.1f} {qps['osqp']:8.1f}"
-              f"   (dls/ref {dls / ref:4.1f}, qp-daqp/ref {qps['daqp'] / ref:4.1f})")
+        _steps_of(name)
+
+
+def _steps_of(name: str) -> None:
+    robot = load_robot(name)
+    arm = robot.arm_names[0]
+    ref = reference_call(robot, arm)
+    T = targets(robot, arm, 8, seed=1)
+    q = robot.home.copy()
+    task = default_task(T[0], robot.arms[arm].dof)
+    dls_step(robot, arm, q, task)  # load the compiled kernel
+    dls = per_call(lambda: dls_step(robot, arm, q, task))
+    qps = {}
+    for solver in ("daqp", "proxqp", "osqp"):
+        cfg = IKConfig(solver=solver)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            qps[solver] = per_call(lambda cfg=cfg: qp_step(robot, arm, q, task, cfg), number=300)
+    print(f"{name:24s} {ref:6.1f} {dls:7.1f} {qps['daqp']:8.1f} {qps['proxqp']:9.1f} {qps['osqp']:8.1f}"
+          f"   (dls/ref {dls / ref:4.1f}, qp-daqp/ref {qps['daqp'] / ref:4.1f})")
 
 
 def bench_collision_qp() -> None:
