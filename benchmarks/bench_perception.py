@@ -28,11 +28,12 @@ from graspkit.perception.trajectory import OBJECT_COLOUR, pipe_renderer, pipe_tr
 from graspkit.transforms import make_transform, rpy_to_matrix
 
 
-def _ms(f, repeat: int = 1) -> float:
-    t = time.perf_counter()
+def _time(f, repeat: int = 1) -> tuple[float, float]:
+    """(wall-clock ms, process CPU ms) per call; CPU time is less sensitive to other processes."""
+    c, t = time.process_time(), time.perf_counter()
     for _ in range(repeat):
         f()
-    return 1e3 * (time.perf_counter() - t) / repeat
+    return 1e3 * (time.perf_counter() - t) / repeat, 1e3 * (time.process_time() - c) / repeat
 
 
 def main() -> None:
@@ -54,56 +55,59 @@ def main() -> None:
     rng = np.random.default_rng(0)
     queries = rng.uniform(-0.1, 0.2, (1200, 3))
     tree = cKDTree(model.cloud.points)
-    ref = float(np.median([_ms(lambda: tree.query(queries, k=1, distance_upper_bound=0.02), 5) for _ in range(20)]))
+    ref = float(np.median([_time(lambda: tree.query(queries, k=1, distance_upper_bound=0.02), 5)[0] for _ in range(20)]))
     print(f"{len(frames)} frames of {cam.width}×{cam.height}, rendering {render_ms:.0f} ms/frame (untimed below)")
     print(f"reference: cKDTree query of 1200 points = {ref:.3f} ms\n")
+    print(f"{'stage':38s} {'mean ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'÷ ref':>7s} {'CPU ms':>7s}")
+
+    def row(name: str, times: list[tuple[float, float]]) -> None:
+        a = np.asarray(times)
+        wall, cpu = a[:, 0], a[:, 1]
+        print(f"{name:38s} {wall.mean():8.2f} {np.percentile(wall, 95):8.2f} {wall.max():8.2f} "
+              f"{wall.mean() / ref:7.1f} {cpu.mean():7.2f}")  # fmt: skip
 
     boxes = [detector(f.rgb) for f in frames]
-    det_ms = [_ms(lambda f=f: detector(f.rgb)) for f in frames[:60]]
-    print(f"{'stage':34s} {'mean ms':>8s} {'p95 ms':>8s} {'max ms':>8s} {'÷ ref':>7s}")
-
-    def row(name: str, ms: list[float]) -> None:
-        a = np.asarray(ms)
-        print(f"{name:34s} {a.mean():8.2f} {np.percentile(a, 95):8.2f} {a.max():8.2f} {a.mean() / ref:7.1f}")
-
-    row("detection (colour segmentation)", det_ms)
+    row("detection (colour segmentation)", [_time(lambda f=f: detector(f.rgb)) for f in frames[:60]])
     for method in ("point_to_plane", "point_to_point"):
-        cfg = TrackerConfig(icp=IcpConfig(method=method))  # type: ignore[arg-type]
-        tracker = Tracker(model, cam, detector, cfg)
-        per_frame = []
-        for f, b, t in zip(frames, boxes, seq.stamps):
-            per_frame.append(_ms(lambda f=f, b=b, t=t: tracker.update_with_box(f.rgb, f.depth, float(t), b[0] if b else None)))
+        tracker = Tracker(model, cam, detector, TrackerConfig(icp=IcpConfig(method=method)))  # type: ignore[arg-type]
+
+        def step(f, b, t, tracker=tracker) -> None:
+            tracker.update_with_box(f.rgb, f.depth, float(t), b[0] if b else None)
+
+        per_frame = [_time(lambda f=f, b=b, t=t: step(f, b, t)) for f, b, t in zip(frames, boxes, seq.stamps)]
         row(f"tracker {method} (crop+ICP+EKF)", per_frame[1:])
-        print(f"{'  first frame (acquisition)':34s} {per_frame[0]:8.1f}")
+        print(f"{'  first frame (acquisition)':38s} {per_frame[0][0]:8.1f} {'':26s} {per_frame[0][1]:7.1f}")
 
     # stages alone, from a 5 mm / 2° perturbed truth
     offset = make_transform(rpy_to_matrix([0.02, -0.02, 0.03]), [0.003, -0.003, 0.003])
-    crops, crop_ms = [], []
+    crops, crop_times = [], []
     for f, b, T in zip(frames, boxes, seq.T_camera_object):
         if not b:
             continue
         box = b[0].grown(6, cam.width, cam.height)
         centre = T[:3, :3] @ model.centre + T[:3, 3]
-        crop_ms.append(_ms(lambda f=f, box=box, c=centre: crop_cloud(f.rgb, f.depth, box, cam, max_points=1200, centre=c, radius=model.radius + 0.03)))
-        crops.append((crop_cloud(f.rgb, f.depth, box, cam, max_points=1200, centre=centre, radius=model.radius + 0.03), T))
-    row("crop alone", crop_ms)
+
+        def crop(f=f, box=box, c=centre):
+            return crop_cloud(f.rgb, f.depth, box, cam, max_points=1200, centre=c, radius=model.radius + 0.03)
+
+        crop_times.append(_time(crop))
+        crops.append((crop(), T))
+    row("crop alone", crop_times)
     for method in ("point_to_plane", "point_to_point"):
         cfg = IcpConfig(method=method)  # type: ignore[arg-type]
-        ms, its = [], []
-        for cloud, T in crops:
-            ms.append(_ms(lambda c=cloud, T=T: icp(model, c, T @ offset, cfg)))
-            its.append(icp(model, cloud, T @ offset, cfg).iterations)
-        row(f"ICP {method} alone", ms)
-        print(f"{'  iterations (mean)':34s} {np.mean(its):8.1f}")
+        its = [icp(model, c, T @ offset, cfg).iterations for c, T in crops]
+        row(f"ICP {method} alone", [_time(lambda c=c, T=T, cfg=cfg: icp(model, c, T @ offset, cfg)) for c, T in crops])
+        print(f"{'  iterations (mean)':38s} {np.mean(its):8.1f}")
     ecfg = EkfConfig()
     state = ekf_init(seq.T_camera_object[0], 0.0, ecfg)
-    ekf_ms = []
+    ekf_times = []
     for k in range(1, len(seq)):
-        def step(k: int = k) -> None:
+        def ekf_step(k: int = k) -> None:
             nonlocal state
             state = ekf_update(ekf_predict(state, float(seq.stamps[k]), ecfg), seq.T_camera_object[k], ecfg)[0]
-        ekf_ms.append(_ms(step))
-    row("EKF predict + update alone", ekf_ms)
+
+        ekf_times.append(_time(ekf_step))
+    row("EKF predict + update alone", ekf_times)
 
 
 if __name__ == "__main__":

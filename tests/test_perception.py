@@ -305,3 +305,24 @@ def test_track_command_prints_the_required_json_keys(capsys: pytest.CaptureFixtu
     assert out["frames"] == 5 and out["lost_frames"] == 0
     assert out["rmse_position_ekf"] < 0.005
     assert png.stat().st_size > 10_000
+
+
+def test_tracker_with_a_detector_that_sees_nothing_never_reports_found() -> None:
+    from graspkit.perception.icp import ObjectModel
+    from graspkit.perception.tracker import Tracker
+
+    frame, _ = _crawler_frame()
+    tracker = Tracker(ObjectModel.from_mesh(trimesh.creation.box((0.1, 0.1, 0.1)), ORANGE), CAMERA, lambda rgb: [])
+    est = [tracker.update(frame.rgb, frame.depth, k / 30) for k in range(3)]
+    assert not any(e.found or e.measured for e in est)
+    assert np.all(np.isinf(est[-1].covariance)) and est[-1].box is None
+
+
+def test_box_grows_within_the_image_and_knows_when_it_touches_the_border() -> None:
+    b = Box(2, 10, 50, 60, 0.5)
+    g = b.grown(5, 52, 100)
+    assert (g.x0, g.y0, g.x1, g.y1) == (0, 5, 52, 65)
+    assert b.area == 48 * 50
+    assert b.touches_border(52, 100, margin=3) and not b.touches_border(200, 200, margin=2)
+    with pytest.raises(ConfigError):
+        Box(5, 5, 5, 10, 1.0)

@@ -52,7 +52,8 @@ class TrackLog:
     visible: np.ndarray  # (n,) object pixels in the ground-truth labels
     ms_render: np.ndarray
     ms_detect: np.ndarray
-    ms_track: np.ndarray  # crop + ICP + EKF
+    ms_track: np.ndarray  # crop + ICP + EKF, wall clock
+    cpu_ms_track: np.ndarray  # the same in process CPU time (less sensitive to a loaded machine)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -87,15 +88,17 @@ def track_sequence(
         stamps=np.asarray(seq.stamps), truth=np.asarray(seq.T_camera_object), ekf=np.full((n, 4, 4), np.nan),
         icp=np.full((n, 4, 4), np.nan), found=np.zeros(n, bool), measured=np.zeros(n, bool),
         visible=np.zeros(n, int), ms_render=np.zeros(n), ms_detect=np.zeros(n), ms_track=np.zeros(n),
+        cpu_ms_track=np.zeros(n),
     )  # fmt: skip
     for k in range(n):
         t0 = time.perf_counter()
         frame = renderer.render([seq.T_camera_object[k]], seq.T_camera_world)
         t1 = time.perf_counter()
         boxes = detector(frame.rgb)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         est = tracker.update_with_box(frame.rgb, frame.depth, float(seq.stamps[k]), boxes[0] if boxes else None)
-        t3 = time.perf_counter()
+        t3, c3 = time.perf_counter(), time.process_time()
+        log.cpu_ms_track[k] = 1e3 * (c3 - c2)
         log.ms_render[k], log.ms_detect[k], log.ms_track[k] = 1e3 * (t1 - t0), 1e3 * (t2 - t1), 1e3 * (t3 - t2)
         log.visible[k] = int(np.count_nonzero(frame.labels == 0))
         log.found[k], log.measured[k] = est.found, est.measured
@@ -143,6 +146,8 @@ def summarise(log: TrackLog) -> dict[str, Any]:
         "ms_per_frame": float(np.mean(log.ms_track)),
         "ms_per_frame_median": float(np.median(log.ms_track)),
         "ms_per_frame_p95": float(np.percentile(log.ms_track, 95)),
+        "ms_per_frame_max": float(np.max(log.ms_track)),
+        "cpu_ms_per_frame": float(np.mean(log.cpu_ms_track)),
         "ms_detect": float(np.mean(log.ms_detect)),
         "ms_render": float(np.mean(log.ms_render)),
         **log.extra,
@@ -198,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"  lost frames {s['lost_frames']} (object out of view in {s['invisible_frames']}), "
           f"re-acquired {s['reacquisitions']}×")  # fmt: skip
     print(f"  crop + ICP + EKF {s['ms_per_frame']:.1f} ms/frame (median {s['ms_per_frame_median']:.1f}, "
-          f"p95 {s['ms_per_frame_p95']:.1f}); detection {s['ms_detect']:.1f} ms; rendering {s['ms_render']:.0f} ms")  # fmt: skip
+          f"p95 {s['ms_per_frame_p95']:.1f}; CPU {s['cpu_ms_per_frame']:.1f}); detection {s['ms_detect']:.1f} ms; rendering {s['ms_render']:.0f} ms")  # fmt: skip
     if args.plot:
         print(f"  plot: {args.plot}")
     return 0

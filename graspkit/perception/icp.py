@@ -84,7 +84,7 @@ class IcpConfig:
     kernel: Literal["tukey", "huber", "none"] = "tukey"
     kernel_scale: float = 0.01
     max_iterations: int = 20
-    tolerance: float = 1e-4
+    tolerance: float = 3e-4
     min_correspondences: int = 20
 
     def __post_init__(self) -> None:
