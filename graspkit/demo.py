@@ -36,9 +36,11 @@ from graspkit.simulator import (
 from graspkit.transforms import pose_from_xyz_rpy
 from graspkit.typed import Transform
 
-#: object pose in the body frame at hover [m, rad]: below and in front of the shoulders, where
-#: both 4-DoF arms reach it (x, y, z, roll, pitch, yaw)
-DEFAULT_OBJECT_POSE = (0.30, 0.0, -0.30, 0.0, 0.0, np.pi / 2)
+#: crawler mock-up pose in the body frame at hover [m, rad] (x, y, z, roll, pitch, yaw): turned a
+#: quarter turn so its tracks run along body x, box centre 0.05 m behind and 0.50 m below the body
+#: origin. The 4-DoF arm keeps a track's closing axis only with its forearm near vertical, so the
+#: feasible grasps of the crawler are this deep (docs/servo.md, "Choosing the object pose").
+DEFAULT_OBJECT_POSE = (0.034, 0.0, -0.543, 0.0, 0.0, np.pi / 2)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -93,13 +95,18 @@ class ScenarioConfig:
         return pose_from_xyz_rpy(self.object_pose)
 
 
-def make_scenes(robot: Robot, db: GraspDatabase) -> tuple[CollisionScene, CollisionScene]:
+def make_scenes(robot: Robot, db: GraspDatabase, d_safe: float = 0.005) -> tuple[CollisionScene, CollisionScene]:
     """Collision scenes of the robot and the database's object: ``(scene, grasp_scene)``.
 
     ``grasp_scene`` leaves the fingers out of the arm–object pairs (they touch when grasping).
+    ``d_safe`` [m] is the clearance the servo's dampers keep; the planner's approaching poses
+    put open fingers 1–2 cm from the object, so the default is below that.
     """
     mesh = db.mesh()
-    return CollisionScene(robot, mesh), CollisionScene(robot, mesh, allow_finger_contact=True)
+    return (
+        CollisionScene(robot, mesh, d_safe=d_safe),
+        CollisionScene(robot, mesh, d_safe=d_safe, allow_finger_contact=True),
+    )
 
 
 def build_episode(

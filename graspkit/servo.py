@@ -167,7 +167,7 @@ class ServoConfig:
     velocity_scale: float = 0.6
     approach_speed: float = 0.3
     close_in_speed: float = 0.15
-    approach_tolerance: float = 0.015
+    approach_tolerance: float = 0.02
     grasp_tolerance: float = 0.006
     axis_tolerance: float = 0.15
     gripper_time: float = 0.3
@@ -513,27 +513,28 @@ def servo_step(
         return _out(q_ref, aperture, phase in (Phase.CLOSE, Phase.HOLD), nan, nan, "hold", phase, since)
 
     twist = None if estimate_velocity is None else np.asarray(estimate_velocity, dtype=float).reshape(6)
-    estimate = _predict(np.asarray(estimate, dtype=float), twist, config.lead_time)
+    now = np.asarray(estimate, dtype=float)
+    # the arms aim where the target will be once they get there; the phase decisions compare
+    # the arms with where it is now
+    ahead = _predict(now, twist, config.lead_time)
     open_ap = np.asarray(target.width) + config.open_margin
     closed_ap = np.maximum(np.asarray(target.width) - config.squeeze, 0.0)
-    T_grasp = target.T_body_tcp(estimate)
-    feed = _point_speeds(T_grasp, estimate, twist) * config.dt
+    feed = _point_speeds(target.T_body_tcp(ahead), ahead, twist) * config.dt
     if phase is Phase.APPROACH:
-        T_goal = target.T_body_tcp(estimate, approach=True)
-        tasks = _tasks(robot, arms, T_goal, config, approach=True)
-        pe, re = _errors(robot, arms, q_meas, tasks)
+        pe, re = _errors(robot, arms, q_meas, _tasks(robot, arms, target.T_body_tcp(now, approach=True), config, approach=True))
         if np.all(pe <= config.approach_tolerance) and np.all(re <= config.axis_tolerance):
             phase, since = Phase.CLOSE_IN, t
         else:
-            return _track(robot, arms, q_ref, tasks, config, config.approach_speed, feed, scene, estimate,
+            tasks = _tasks(robot, arms, target.T_body_tcp(ahead, approach=True), config, approach=True)
+            return _track(robot, arms, q_ref, tasks, config, config.approach_speed, feed, scene, now,
                           open_ap, False, pe, re, phase, since, _out)  # fmt: skip
-    tasks = _tasks(robot, arms, T_grasp, config)
-    pe, re = _errors(robot, arms, q_meas, tasks)
+    pe, re = _errors(robot, arms, q_meas, _tasks(robot, arms, target.T_body_tcp(now), config))
+    tasks = _tasks(robot, arms, target.T_body_tcp(ahead), config)
     if phase is Phase.CLOSE_IN:
         if np.all(pe <= config.grasp_tolerance) and np.all(re <= config.axis_tolerance):
             phase, since = Phase.CLOSE, t
         else:
-            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, feed, scene, estimate,
+            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, feed, scene, now,
                           open_ap, False, pe, re, phase, since, _out)  # fmt: skip
     if phase is Phase.CLOSE:
         closed = (
@@ -544,7 +545,7 @@ def servo_step(
             phase, since = Phase.HOLD, t
         else:
             # keep tracking the grasp while the fingers close (the object and the UAV move)
-            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, feed, scene, estimate,
+            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, feed, scene, now,
                           closed_ap, True, pe, re, phase, since, _out)  # fmt: skip
     # hold: the arms keep their command, the grippers stay closed
     return _out(_apertures(robot, q_prev.copy(), arms, closed_ap), closed_ap, True, pe, re, "hold",

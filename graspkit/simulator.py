@@ -29,7 +29,7 @@ from graspkit.errors import ConfigError
 from graspkit.perception.ekf import EkfConfig, ekf_init, ekf_predict, ekf_update
 from graspkit.robot import Robot
 from graspkit.servo import GraspTarget, Phase, ServoConfig, ServoState, servo_step
-from graspkit.transforms import invert, transform_points
+from graspkit.transforms import invert, log_so3, transform_points
 from graspkit.typed import FloatArray, Transform
 
 #: mission machine states in which the servo drives the arms toward the grasp
@@ -125,9 +125,15 @@ class SimConfig:
             the arm lag plus a tick, 0.08 s).
         filter: pose filter of the estimates (None: the servo gets the raw latest estimate
             and no velocity).
+        odometry: the UAV knows its own pose (its flight controller's state estimate; the
+            paper's indoor flights used motion capture): estimates are fused in the world frame,
+            where the object is still or slow, and brought back to the body frame with the
+            current body pose, which removes the latency of the body's own motion. The body
+            velocity for the feed-forward is a finite difference of past odometry. False: the
+            filter runs on the body-frame estimates.
         check_period: period of the synchronous fallback checks [s].
-        contact_tolerance: largest distance of a real contact from its planned place on the
-            fingers for a successful grasp [m].
+        contact_tolerance: largest offset of a real contact from its planned place on the
+            finger pad (in the pad plane) for a successful grasp [m]; below half the pad width.
         clearance_range: safe-volume clearance is measured up to this distance [m] (farther
             reads as this value; the broad phase skips far pairs).
         record: keep per-tick traces in the result (for the record file and the plot).
@@ -136,7 +142,8 @@ class SimConfig:
 
     duration: float = 6.0
     servo: ServoConfig = field(default_factory=lambda: ServoConfig(lead_time=0.08))
-    filter: EkfConfig | None = field(default_factory=lambda: EkfConfig(acceleration_noise=1.0, position_noise=0.005))
+    filter: EkfConfig | None = field(default_factory=lambda: EkfConfig(acceleration_noise=0.05, position_noise=0.005))
+    odometry: bool = True
     check_period: float = 0.1
     contact_tolerance: float = 0.01
     clearance_range: float = 0.1
@@ -305,9 +312,11 @@ def grasp_success(
 ) -> tuple[bool, float]:
     """Whether a closed grasp holds the object as planned, and the largest contact error [m].
 
-    Each arm's contacts (from the database, at the true object pose) must be within
-    ``tolerance`` of their planned places on the fingers (in the actual TCP frame), on opposite
-    sides of the closing axis, and inside the aperture the fingers opened to.
+    Each arm's two contacts (from the database, at the true object pose, in the actual TCP frame)
+    must sit within ``tolerance`` of their planned places *on the finger pads* — the offset in
+    the pad plane (TCP x and z) — lie on opposite sides of the closing axis, and be inside the
+    aperture the fingers opened to. An offset along the closing axis (y) is taken up by the
+    closing fingers, so it only has to stay inside the aperture.
     """
     pts = np.asarray(db.candidates.points)
     planned = planned_contacts_tcp(db, target, target.key)
@@ -317,7 +326,8 @@ def grasp_success(
         cand = int(target.key[k][0])
         T_tcp_object = invert(robot.tcp_pose(arm, q)) @ np.asarray(T_body_object)
         real = transform_points(T_tcp_object, pts[cand])
-        err = float(np.max(np.linalg.norm(real - planned[k], axis=1)))
+        offset = (real - planned[k])[:, [0, 2]]
+        err = float(np.max(np.linalg.norm(offset, axis=1)))
         worst = max(worst, err)
         inside = bool(np.all(np.abs(real[:, 1]) <= open_aperture[k] / 2 + 1e-9))
         opposite = bool(real[0, 1] * real[1, 1] < 0)
@@ -376,6 +386,7 @@ def run_episode(
     found = False
     latest: Transform | None = None
     pose_filter = PoseFilter(config.filter) if config.filter is not None else None
+    T_wb_prev = np.asarray(episode.uav.T_world_body(0.0))
     next_check = 0.0
     held: Transform | None = None
     min_clear = np.inf
@@ -395,14 +406,22 @@ def run_episode(
         for stamp, T_est in batch:
             latest = T_est
             if pose_filter is not None:
-                pose_filter.update(T_est, stamp)
+                frame = np.asarray(episode.uav.T_world_body(stamp)) if config.odometry else np.eye(4)
+                pose_filter.update(frame @ T_est, stamp)
         twist = None
         if latest is None:
             estimate = None
-        elif pose_filter is not None:
-            estimate, twist = pose_filter.at(t)
-        else:
+        elif pose_filter is None:
             estimate = latest
+        elif config.odometry:
+            T_wo_hat, _ = pose_filter.at(t)
+            estimate = invert(T_wb) @ T_wo_hat
+            # relative velocity from the body's past odometry, the filtered object held fixed
+            T_bo_before = invert(T_wb_prev) @ T_wo_hat
+            twist = _twist(T_bo_before, estimate, dt)
+        else:
+            estimate, twist = pose_filter.at(t)
+        T_wb_prev = T_wb
         if arrived and not found:
             found = True
             mission.emit("found", t)
@@ -496,6 +515,12 @@ def run_episode(
         intrusions=intrusions, contact_error=contact_err, reason=reason, events=events,
         final_key=state.key, trace=trace,
     )  # fmt: skip
+
+
+def _twist(T0: Transform, T1: Transform, dt: float) -> FloatArray:
+    """Twist ``[v, ω]`` (frame axes, about the moving origin) taking ``T0`` to ``T1`` in ``dt``."""
+    w = log_so3(T1[:3, :3] @ T0[:3, :3].T) / dt
+    return np.concatenate([(T1[:3, 3] - T0[:3, 3]) / dt, w])
 
 
 def _key_text(key: tuple[Any, ...] | None) -> str:
