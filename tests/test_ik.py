@@ -304,6 +304,31 @@ def test_dual_arm_qp_moves_both_arms_in_one_step(aerial6) -> None:
         qp_step(aerial6, ("left", "right"), q, targets[:1])
 
 
+def test_damper_rows_are_the_derivative_of_the_pair_distances(aerial6) -> None:
+    scene = CollisionScene(aerial6)
+    rng = np.random.default_rng(11)
+    cfg = IKConfig(d_influence=0.08)
+    for q in aerial6.random_configurations(40, rng):
+        if scene.in_collision(q):
+            continue
+        task = default_task(aerial6.tcp_pose("left", q), 6)
+        qp = build_qp(aerial6, ("left",), q, [task], cfg, scene=scene)
+        dist = qp["distances"]
+        if dist is None or len(dist) < 3:
+            continue
+        # G Δθ <= h is −Δd <= ...: each row is −∂d/∂θ of its pair
+        h = 1e-6
+        idx = aerial6.arm_q_indices("left")
+        for k, qi in enumerate(idx):
+            dq = np.zeros(aerial6.nq)
+            dq[qi] = h
+            plus = scene.distances(q + dq, pairs=dist.pair).distance
+            minus = scene.distances(q - dq, pairs=dist.pair).distance
+            np.testing.assert_allclose(-(plus - minus) / (2 * h), qp["G"][:, k], atol=1e-4)
+        return
+    pytest.fail("no configuration with three pairs within d_influence")
+
+
 def _independent_safe_volume_distance(robot, q, arm) -> float:
     """Smallest distance between the arm's convexified pieces and the safe volume, by coal
     directly (own placements from Pinocchio FK, not the scene's machinery)."""

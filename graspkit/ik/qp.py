@@ -125,26 +125,30 @@ def _damper_rows(
     span = config.d_influence - d_safe
     if span <= 0:
         raise ConfigError("d_influence", f"must exceed the scene's d_safe={d_safe}, got {config.d_influence}")
-    n = len(dist.distance)
+    # one Jacobian per distinct joint, then all pairs at once: nᵀ J_p = nᵀ J_v + (r × n)ᵀ J_ω
+    # for the point p = o + r fixed to the joint's body (J_p = J_v − [r]× J_ω)
+    ja, jb = np.asarray(dist.joint_a), np.asarray(dist.joint_b)
+    joints, inverse = np.unique(np.concatenate([ja, jb]), return_inverse=True)
+    Jall = np.zeros((len(joints), 6, len(v_idx)))
+    origin = np.zeros((len(joints), 3))
+    for slot, j in enumerate(joints.tolist()):
+        if j > 0:
+            Jall[slot] = _joint_jacobian(model, data, j)[:, v_idx]
+            origin[slot] = data.oMi[j].translation
+    n = len(ja)
     rows = np.zeros((n, len(v_idx)))
-    joints = np.unique(np.concatenate([dist.joint_a, dist.joint_b]))
-    cache = {int(j): (_joint_jacobian(model, data, int(j)), np.array(data.oMi[int(j)].translation))
-             for j in joints if j > 0}
     for side, sign in ((0, 1.0), (1, -1.0)):
-        joint_ids = dist.joint_a if side == 0 else dist.joint_b
+        u = inverse[side * n : (side + 1) * n]
         points = dist.p_a if side == 0 else dist.p_b
-        for j, (J, origin) in cache.items():
-            sel = np.flatnonzero(joint_ids == j)
-            if not sel.size:
-                continue
-            # nᵀ J_p = nᵀ(J_v − [r]× J_ω) = nᵀJ_v − (r × n)ᵀ J_ω ... with r × n = −n × r
-            nrm = dist.normal[sel]
-            r = points[sel] - origin
-            rxn = np.empty_like(r)  # r × n written out: np.cross costs ~10 µs per call here
-            rxn[:, 0] = r[:, 1] * nrm[:, 2] - r[:, 2] * nrm[:, 1]
-            rxn[:, 1] = r[:, 2] * nrm[:, 0] - r[:, 0] * nrm[:, 2]
-            rxn[:, 2] = r[:, 0] * nrm[:, 1] - r[:, 1] * nrm[:, 0]
-            rows[sel] += sign * (nrm @ J[:3, v_idx] + rxn @ J[3:, v_idx])
+        nrm = dist.normal
+        r = points - origin[u]
+        rxn = np.empty_like(r)  # r × n written out: np.cross costs ~10 µs per call here
+        rxn[:, 0] = r[:, 1] * nrm[:, 2] - r[:, 2] * nrm[:, 1]
+        rxn[:, 1] = r[:, 2] * nrm[:, 0] - r[:, 0] * nrm[:, 2]
+        rxn[:, 2] = r[:, 0] * nrm[:, 1] - r[:, 1] * nrm[:, 0]
+        Ju = Jall[u]
+        rows += sign * (np.einsum("pi,pic->pc", nrm, Ju[:, :3]) + np.einsum("pi,pic->pc", rxn, Ju[:, 3:]))
+        # a static side (joint 0) has a zero Jacobian: its rows stay zero
     # aim a little above d_safe: the rows are first-order, and a step that ends exactly on
     # d_safe overshoots it by the curvature term
     target = d_safe + _LIN_MARGIN
@@ -175,8 +179,7 @@ def _too_close(scene: Any, q: FloatArray, idx: np.ndarray, x: FloatArray, T_body
                arms: Sequence[str]) -> list[int]:
     q_next = q.copy()
     q_next[idx] += x
-    close = scene.distances(q_next, T_body_object, arms=arms, max_distance=scene.d_safe - _SLACK)
-    return list(close.pair.tolist())
+    return list(scene.closer_than(q_next, scene.d_safe - _SLACK, T_body_object, arms=arms).tolist())
 
 
 def qp_step(
