@@ -326,3 +326,43 @@ def test_box_grows_within_the_image_and_knows_when_it_touches_the_border() -> No
     assert b.touches_border(52, 100, margin=3) and not b.touches_border(200, 200, margin=2)
     with pytest.raises(ConfigError):
         Box(5, 5, 5, 10, 1.0)
+
+
+def test_ekf_position_block_equals_a_linear_kalman_filter_on_positions() -> None:
+    # the position/velocity dynamics and measurement are linear and decoupled from the rotation,
+    # so the EKF's position estimate must equal a textbook linear KF on [p, v]
+    cfg = EkfConfig()
+    rng = np.random.default_rng(5)
+    dt, q, r = 1 / 30, cfg.acceleration_noise**2, cfg.position_noise**2
+    F = np.block([[np.eye(3), dt * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
+    Q = np.block([[q * dt**3 / 3 * np.eye(3), q * dt**2 / 2 * np.eye(3)], [q * dt**2 / 2 * np.eye(3), q * dt * np.eye(3)]])
+    H = np.hstack([np.eye(3), np.zeros((3, 3))])
+    state = None
+    for k in range(40):
+        T = _motion(k * dt) @ make_transform(None, rng.normal(0, 0.002, 3))
+        if state is None:
+            state = ekf_init(T, 0.0, cfg)
+            x = np.concatenate([T[:3, 3], np.zeros(3)])
+            P = np.diag([r] * 3 + [cfg.initial_velocity_std**2] * 3)
+            continue
+        state = ekf_update(ekf_predict(state, k * dt, cfg), T, cfg)[0]
+        x, P = F @ x, F @ P @ F.T + Q
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + r * np.eye(3))
+        x, P = x + K @ (T[:3, 3] - H @ x), (np.eye(6) - K @ H) @ P
+    np.testing.assert_allclose(state.T_camera_object[:3, 3], x[:3], atol=1e-12)
+    np.testing.assert_allclose(state.velocity[:3], x[3:], atol=1e-10)
+    np.testing.assert_allclose(state.covariance[np.ix_([0, 1, 2, 6, 7, 8], [0, 1, 2, 6, 7, 8])], P, atol=1e-12)
+
+
+def test_simulated_perception_with_a_static_background_needs_and_uses_the_camera_pose() -> None:
+    from graspkit.mesh import load_mesh
+    from graspkit.perception.simulated import SimulatedPerception
+
+    ground = (trimesh.creation.box((3.0, 3.0, 0.02)), (0.3, 0.4, 0.3), make_transform(None, [0.0, 0.0, -0.01]))
+    sim = SimulatedPerception(load_mesh("crawler"), background=[ground], seed=4)
+    T_cw = invert(look_at([0.45, 0.1, 0.5], [0.0, 0.08, 0.0]))
+    with pytest.raises(ConfigError):
+        sim.observe(T_cw, 0.0)
+    est = sim.observe(T_cw, 0.0, T_camera_world=T_cw)  # object frame = world frame
+    assert est.found and np.linalg.norm(est.T_camera_object[:3, 3] - T_cw[:3, 3]) < 0.005
+    assert (sim.last_frame.labels == -1).mean() > 0.5  # the ground fills most of the view

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from graspkit.errors import ConfigError
 from graspkit.perception.camera import CameraIntrinsics, PointCloud
@@ -141,3 +143,22 @@ def test_icp_without_enough_correspondences_reports_failure(model: ObjectModel) 
                      colours=np.tile(ORANGE, (50, 1)))  # fmt: skip
     r = icp(model, far, make_transform(None, [0.0, 0.0, 0.5]))
     assert not r.ok and r.n_inliers == 0 and r.fitness == 0.0
+
+
+@pytest.fixture(scope="module")
+def clean_view() -> tuple[PointCloud, np.ndarray]:
+    return _scene([(GROUND, BLUE, GROUND_T)], eye=(0.3, -0.2, 0.35), margin=4)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    offset=st.lists(st.floats(-0.008, 0.008), min_size=3, max_size=3),
+    rotation=st.lists(st.floats(-0.06, 0.06), min_size=3, max_size=3),
+)
+def test_point_to_plane_converges_from_any_start_within_8_mm_and_6_degrees(clean_view, offset, rotation) -> None:
+    cloud, T_true = clean_view
+    model = ObjectModel.from_mesh(BOX, ORANGE, 4000)
+    T0 = T_true @ make_transform(rpy_to_matrix(rotation), offset)
+    r = icp(model, cloud, T0, IcpConfig(max_iterations=40))
+    dp, dr = _error(r.T_camera_object, T_true)
+    assert dp < 1e-3 and dr < 0.5
