@@ -459,6 +459,9 @@ class CollisionScene:
         self._pair_a = np.array([a for a, _, _ in pairs], dtype=np.int64)
         self._pair_b = np.array([b for _, b, _ in pairs], dtype=np.int64)
         self._pair_group = np.array([GROUPS.index(g) for _, _, g in pairs], dtype=np.int64)
+        self._pair_link_a = np.array([self.link_name(a) for a, _, _ in pairs], dtype=object)
+        self._pair_link_b = np.array([self.link_name(b) for _, b, _ in pairs], dtype=object)
+        self._pair_group_name = np.array([g for _, _, g in pairs], dtype=object)
         self._pair_arm_a = [self._geom_arm[a] for a, _, _ in pairs]
         self._pair_arm_b = [self._geom_arm[b] if b < self.n_robot_geometries else None for _, b, _ in pairs]
         self._spheres()
@@ -663,14 +666,19 @@ class CollisionScene:
         if max_distance is not None:
             sel = self._near(placed, sel, float(max_distance))
         gm, gd = self.geometry_model, self.geometry_data
+        results = [pin.computeDistance(gm, gd, k) for k in sel.tolist()]
+        d = np.array([r.min_distance for r in results], dtype=float)
+        if max_distance is not None:
+            # the broad phase lets through about twice the pairs kept: read witness points only
+            # for those within max_distance
+            keep = d <= max_distance
+            sel, d = sel[keep], d[keep]
+            results = [r for r, k in zip(results, keep.tolist()) if k]
         n = len(sel)
-        d = np.empty(n)
         p1 = np.empty((n, 3))
         p2 = np.empty((n, 3))
         n12 = np.empty((n, 3))
-        for i, k in enumerate(sel.tolist()):
-            res = pin.computeDistance(gm, gd, k)
-            d[i] = res.min_distance
+        for i, res in enumerate(results):
             p1[i] = res.getNearestPoint1()
             p2[i] = res.getNearestPoint2()
             n12[i] = res.normal
@@ -686,18 +694,15 @@ class CollisionScene:
         with np.errstate(invalid="ignore", divide="ignore"):
             nrm = np.where(apart[:, None], gap / length[:, None],
                            coal_n / np.maximum(np.linalg.norm(coal_n, axis=1), 1e-12)[:, None])
-        if max_distance is not None:
-            keep = d <= max_distance
-            sel, d, pa, pb, nrm = sel[keep], d[keep], pa[keep], pb[keep], nrm[keep]
         ga, gb = self._pair_a[sel], self._pair_b[sel]
         return Distances(
             distance=d, p_a=pa, p_b=pb, normal=nrm,
-            link_a=tuple(self.link_name(int(g)) for g in ga),
-            link_b=tuple(self.link_name(int(g)) for g in gb),
-            geom_a=ga.copy(), geom_b=gb.copy(),
-            joint_a=self._geom_joint[ga].copy(), joint_b=self._geom_joint[gb].copy(),
-            group=tuple(GROUPS[int(self._pair_group[k])] for k in sel),
-            pair=np.asarray(sel, dtype=np.int64).copy(),
+            link_a=tuple(self._pair_link_a[sel].tolist()),
+            link_b=tuple(self._pair_link_b[sel].tolist()),
+            geom_a=ga, geom_b=gb,
+            joint_a=self._geom_joint[ga], joint_b=self._geom_joint[gb],
+            group=tuple(self._pair_group_name[sel].tolist()),
+            pair=np.array(sel, dtype=np.int64),
         )
 
     def __repr__(self) -> str:
