@@ -400,3 +400,17 @@ def test_compiled_wrenches_equal_the_numpy_cone_edges_and_cross_products() -> No
                                atol=1e-14)  # fmt: skip
     tors = np.cross(arm[:, :, 0], n) + 0.003 * n
     np.testing.assert_allclose(W[:, :, 7, 3:], tors / rho[:, None, None], atol=1e-14)
+
+
+def test_worked_example_of_docs_quality_md() -> None:
+    """A 0.5 kg box held from its ±x faces by two grippers (pads at y = ±0.03 m), μ = 0.5, hard
+    fingers: only friction carries vertical loads, so the binding task row is the weight plus
+    2 m/s² upward, f_z = 0.5 (9.81 + 2) = 5.905 N, which needs Σ f_n = f_z / μ = 11.81 N: k =
+    1/11.81. With a 20 N budget the grasp withstands a = F μ / m − g = 10.19 m/s²."""
+    p = np.array([[[0.1, 0.03, 0], [-0.1, 0.03, 0], [0.1, -0.03, 0], [-0.1, -0.03, 0]]])
+    n = np.array([[[-1.0, 0, 0], [1, 0, 0], [-1, 0, 0], [1, 0, 0]]])
+    T = aerial_task_wrenches(0.5, np.zeros(3), 0.1)
+    q = evaluate_grasps(p, n, np.zeros(3), 0.1, QualityConfig(mu=0.5), task=T)
+    np.testing.assert_allclose(required_normal_force(q.task), 11.81, rtol=1e-9)
+    W = wrench_basis(p, n, np.zeros(3), 0.1, QualityConfig(mu=0.5))
+    np.testing.assert_allclose(withstood_acceleration(W, 0.5, 20.0), 10.19, rtol=1e-9)

@@ -688,27 +688,91 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _task_phase(W, task, ws_all, scale):  # type: ignore[no-untyped-def]
-    """Largest k with k·t inside the hull for every row t; the origin must be in the polytope."""
+def _climb(cur, task, j, FN, FO, FNB, MARK, IW, ST):  # type: ignore[no-untyped-def]
+    """Facet maximising the gauge ``n·t / o`` of task row ``j`` (all offsets > 0), by hill
+    climbing over facet adjacency. Coplanar facets (a flat face triangulated into several) form
+    plateaus of equal gauge; a plateau is searched breadth-first for a strictly better exit."""
+    cap = IW.shape[0]
+    v_cur = 0.0
+    for r in range(6):
+        v_cur += FN[cur, r] * task[j, r]
+    v_cur /= FO[cur]
+    for _ in range(1000000):
+        # breadth-first over the plateau of cur (just cur when it has no equal neighbours)
+        ST[4] += 1
+        stamp = ST[4]
+        MARK[cur] = stamp
+        IW[0, 5] = cur
+        n = 1
+        head = 0
+        nxt = -1
+        v_nxt = v_cur
+        while head < n and nxt < 0:
+            f = IW[head, 5]
+            head += 1
+            for x in range(6):
+                g = FNB[f, x]
+                if MARK[g] == stamp:
+                    continue
+                v = 0.0
+                for r in range(6):
+                    v += FN[g, r] * task[j, r]
+                v /= FO[g]
+                if v > v_nxt + 1e-12 * (abs(v_cur) + 1.0):
+                    nxt = g
+                    v_nxt = v
+                elif v >= v_cur - 1e-12 * (abs(v_cur) + 1.0) and n < cap:
+                    MARK[g] = stamp
+                    IW[n, 5] = g
+                    n += 1
+        if nxt < 0:
+            return cur
+        cur = nxt
+        v_cur = v_nxt
+    return cur
+
+
+@_jit
+def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
+    """Largest k with k·t inside the hull for every row t; the origin must be in the polytope.
+
+    The facet a ray hits maximises the gauge ``n·t / o``, a linear function of the polar
+    vertices ``n / o``; with the origin strictly inside (``walk``) a hill climb over facet
+    adjacency finds it like the simplex method, else every live facet is scanned.
+    """
     VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY, VMARK = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
     kmin = np.inf
+    cur = -1
+    for f in range(ST[1]):
+        if FLAG[f] != 0:
+            cur = f
+            break
     for j in range(task.shape[0]):
         while True:
-            best = np.inf
             bf = -1
-            for f in range(ST[1]):
-                if FLAG[f] == 0:
-                    continue
-                nt = 0.0
+            best = np.inf
+            if walk:
+                cur = _climb(cur, task, j, FN, FO, FNB, MARK, IW, ST)
+                nt_cur = 0.0
                 for r in range(6):
-                    nt += FN[f, r] * task[j, r]
-                if nt > 0.0:
-                    ratio = max(FO[f], 0.0) / nt
-                    if ratio < best:
-                        best = ratio
-                        bf = f
+                    nt_cur += FN[cur, r] * task[j, r]
+                if nt_cur > 0.0:
+                    bf = cur
+                    best = FO[cur] / nt_cur
+            else:
+                for f in range(ST[1]):
+                    if FLAG[f] == 0:
+                        continue
+                    nt = 0.0
+                    for r in range(6):
+                        nt += FN[f, r] * task[j, r]
+                    if nt > 0.0:
+                        ratio = max(FO[f], 0.0) / nt
+                        if ratio < best:
+                            best = ratio
+                            bf = f
             if bf < 0:
                 break  # a zero task row
             if FLAG[bf] & 2:
@@ -721,6 +785,7 @@ def _task_phase(W, task, ws_all, scale):  # type: ignore[no-untyped-def]
                          ST, C0, SD, SV, SY, VMARK, scale)  # fmt: skip
             if st != OK:
                 return st, 0.0
+            cur = IW[0, 4]  # a new facet, next to where the ray left the old polytope
         if best < kmin:
             kmin = best
     return OK, kmin
@@ -805,7 +870,7 @@ def _solve_batch(
         if want_task:
             k = 0.0
             if fc:
-                st, k = _task_phase(Wi, task, ws_all, scale)
+                st, k = _task_phase(Wi, task, ws_all, scale, True)
             else:
                 # conv(W ∪ {0}): the origin first, so it is a vertex of every polytope built
                 for a in range(M):
@@ -816,7 +881,7 @@ def _solve_batch(
                 st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
                                    C0, SD, SV, SY, scale)  # fmt: skip
                 if st == OK:
-                    st, k = _task_phase(Pz, task, ws_all, scale)
+                    st, k = _task_phase(Pz, task, ws_all, scale, False)
                 elif st == FLAT:
                     st = OK
                     k = 0.0
