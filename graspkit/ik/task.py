@@ -178,7 +178,8 @@ def axis_error(a: FloatArray, a_target: FloatArray) -> FloatArray:
 
 
 def _axis_error_one(a: FloatArray, b: FloatArray) -> FloatArray:
-    c = np.cross(a, b)
+    # a × b written out: np.cross costs ~10 µs on 3-vectors
+    c = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
     s = math.sqrt(c @ c)
     angle = math.atan2(s, float(a @ b))
     if s > 1e-12:
