@@ -67,6 +67,9 @@ class GraspTarget:
         T_object_tcp: (n_arms, 4, 4) TCP pose of each arm's grasp in the object frame.
         width: (n_arms,) contact distance of each arm's grasp [m].
         approach_distance: back-off of the approaching pose along the TCP z axis [m].
+        q_approach: (n_arms, dof) the planner's joints at the approaching pose, or None (kept
+            for callers that want a joint-space pre-catch move; the servo itself works in
+            Cartesian space).
     """
 
     key: tuple[Any, ...]
@@ -74,6 +77,7 @@ class GraspTarget:
     T_object_tcp: Transform
     width: FloatArray
     approach_distance: float = 0.05
+    q_approach: FloatArray | None = None
 
     def __post_init__(self) -> None:
         T = _readonly(self.T_object_tcp)
@@ -88,6 +92,11 @@ class GraspTarget:
         object.__setattr__(self, "T_object_tcp", T)
         object.__setattr__(self, "width", w)
         object.__setattr__(self, "key", tuple(self.key))
+        if self.q_approach is not None:
+            qa = _readonly(self.q_approach)
+            if qa.ndim != 2 or len(qa) != n:
+                raise ConfigError("GraspTarget.q_approach", f"expected ({n}, dof) joints, got {qa.shape}")
+            object.__setattr__(self, "q_approach", qa)
 
     @classmethod
     def from_planned(
@@ -102,6 +111,7 @@ class GraspTarget:
             T_object_tcp=np.stack([T_object_body @ grasp.arms[a].T_body_tcp for a in arms]),
             width=np.array([grasp.arms[a].width for a in arms]),
             approach_distance=approach_distance,
+            q_approach=np.stack([grasp.arms[a].q_approach for a in arms]),
         )
 
     @classmethod
@@ -154,6 +164,11 @@ class ServoConfig:
         open_margin: aperture beyond the grasp width while approaching [m].
         squeeze: the closed aperture command is ``width − squeeze`` [m] (the fingers press).
         max_lead: largest distance of the command from the measured joints [rad].
+        pre_catch_radius: an arm farther than this from its approaching pose [m] first goes to
+            the planner's approach joints in joint space (:func:`pre_catch_path`, the paper's
+            pre-catch move), when the target carries them.
+        standoff: extra back-off along the approach axis while the TCP is off that axis [m]
+            (the arm comes down the axis instead of through the object).
         lead_time: with an estimate velocity, the target is predicted this far ahead [s]
             (the arm's lag plus a tick; the estimate's own latency is the caller's to remove).
         position_weights: IK weights of the position rows (target x, y, z).
@@ -175,6 +190,8 @@ class ServoConfig:
     squeeze: float = 0.004
     max_lead: float = 0.25
     lead_time: float = 0.0
+    standoff: float = 0.1
+    pre_catch_radius: float = 0.06
     position_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     orientation_weights: tuple[float, float, float] = (0.02, 0.02, 0.02)
     ik: IKConfig = field(default_factory=IKConfig)
@@ -191,7 +208,7 @@ class ServoConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"ServoConfig.{name}", f"must be a positive finite number, got {value}")
-        for name in ("gripper_time", "open_margin", "squeeze", "lead_time"):
+        for name in ("gripper_time", "open_margin", "squeeze", "lead_time", "standoff", "pre_catch_radius"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ConfigError(f"ServoConfig.{name}", f"must be >= 0, got {value}")
@@ -226,6 +243,10 @@ class ServoState:
             closes.
         closure: (n_arms,) measured gripper closure in [0, 1], or None (then ``gripper_time``).
         ticks: servo ticks taken.
+        path: (m, nq) joint waypoints of the pre-catch move to the planned approach joints
+            (computed once per grasp), or None.
+        path_key: key of the grasp the path was made for.
+        path_index: next waypoint of ``path``.
     """
 
     t: float
@@ -236,6 +257,9 @@ class ServoState:
     target: GraspTarget | None = None
     closure: FloatArray | None = None
     ticks: int = 0
+    path: FloatArray | None = None
+    path_key: tuple[Any, ...] | None = None
+    path_index: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "q", _readonly(self.q))
@@ -280,7 +304,8 @@ class ServoCommand:
             (NaN without a target).
         axis_error: (n_arms,) task orientation error of the measured TCP [rad].
         ik_reason: the IK step's ``reason`` (``step``, ``converged``, ``infeasible``, ``hold``,
-            ``home``, ``stop``, ``collision`` (a step into collision refused: the arms hold) or
+            ``home``, ``stop``, ``pre_catch`` (a joint-space move along the pre-catch path),
+            ``collision`` (a step into collision refused: the arms hold) or
             ``undamped`` (the collision dampers had no solution; the step taken without them
             ends collision free)).
     """
@@ -420,6 +445,85 @@ def _ik(
     return q, reason
 
 
+def pre_catch_path(
+    robot: Robot, q: FloatArray, target: GraspTarget, scene: Any, T_body_object: Transform,
+    config: ServoConfig, samples: int = 6,
+) -> FloatArray | None:
+    """Collision-checked joint waypoints from ``q`` to the target's planned approach joints.
+
+    Tries the straight joint-space line, then one joint at a time from the base outward, then
+    from the wrist inward (a folded arm must often swing its shoulder before unfolding its elbow
+    around the object). Each segment is checked at ``samples`` points with the open fingers.
+    Returns ``(m, nq)`` waypoints (the last is the approach configuration) or None when every
+    candidate collides.
+    """
+    if target.q_approach is None:
+        return None
+    goal = q.copy()
+    for k, arm in enumerate(target.arms):
+        goal[robot.arm_q_indices(arm)] = target.q_approach[k]
+    goal = _apertures(robot, goal, target.arms, np.asarray(target.width) + config.open_margin)
+    dof = len(target.q_approach[0])
+    orders = [[list(range(dof))], [[j] for j in range(dof)], [[j] for j in reversed(range(dof))]]
+    for order in orders:
+        points, cur = [], q.copy()
+        for joints in order:
+            nxt = cur.copy()
+            for arm in target.arms:
+                qi = robot.arm_q_indices(arm)[joints]
+                nxt[qi] = goal[qi]
+            nxt[np.concatenate([robot.finger_q_indices(a) for a in target.arms])] = goal[
+                np.concatenate([robot.finger_q_indices(a) for a in target.arms])
+            ]
+            points.append(nxt)
+            cur = nxt
+        path = np.array(points)
+        if scene is None:
+            return path  # type: ignore[no-any-return]
+        start = np.vstack([q[None], path[:-1]])
+        s = np.linspace(0.0, 1.0, samples + 1)[1:, None, None]
+        checks = (start[None] + s * (path - start)[None]).reshape(-1, robot.nq)
+        if not scene.in_collision_batch(checks, T_body_object).any():
+            return path  # type: ignore[no-any-return]
+    return None
+
+
+def _follow(
+    robot: Robot, arms: tuple[str, ...], q_ref: FloatArray, path: FloatArray, index: int, config: ServoConfig
+) -> tuple[FloatArray, int]:
+    """One rate-limited joint step along ``path`` from waypoint ``index``; the next index."""
+    q = q_ref.copy()
+    goal = path[index]
+    for arm in arms:
+        qi = robot.arm_q_indices(arm)
+        budget = config.velocity_scale * robot.velocity_limit[robot.arm_v_indices(arm)] * config.dt
+        q[qi] = q_ref[qi] + np.clip(goal[qi] - q_ref[qi], -budget, budget)
+    arm_q = np.concatenate([robot.arm_q_indices(a) for a in arms])
+    if np.max(np.abs(q[arm_q] - goal[arm_q])) < 1e-6:
+        index += 1
+    return q, index
+
+
+def _standoff_poses(
+    robot: Robot, arms: tuple[str, ...], q: FloatArray, T_grasp: Transform, distance: float, config: ServoConfig
+) -> Transform:
+    """Approach targets on each grasp's approach axis, higher up while the TCP is off that axis.
+
+    The back-off is ``distance + min(standoff, lateral)`` where ``lateral`` is the TCP's distance
+    from the axis line: an arm coming from the side aims above the object and slides down the
+    axis as it lines up, instead of cutting straight through the object to the approaching pose.
+    """
+    out = np.empty_like(T_grasp)
+    for k, arm in enumerate(arms):
+        p = robot.tcp_pose(arm, q)[:3, 3]
+        z = T_grasp[k, :3, 2]
+        rel = p - T_grasp[k, :3, 3]
+        lateral = float(np.linalg.norm(rel - z * (rel @ z)))
+        back = distance + min(config.standoff, lateral)
+        out[k] = T_grasp[k] @ make_transform(translation=[0.0, 0.0, -back])
+    return out
+
+
 def _home_step(robot: Robot, arms: tuple[str, ...], q_ref: FloatArray, config: ServoConfig) -> FloatArray:
     """Joint-space move toward ``robot.home`` at the velocity budget (arm joints only)."""
     q = q_ref.copy()
@@ -483,10 +587,11 @@ def servo_step(
             key=None if target is None else target.key, position_error=pe, axis_error=re, ik_reason=reason,
         )  # fmt: skip
         nxt = replace(state, t=t + config.dt, q_cmd=q_cmd, phase=new_phase, phase_since=new_since,
-                      target=target, ticks=state.ticks + 1)  # fmt: skip
+                      target=target, ticks=state.ticks + 1, **path_state)  # fmt: skip
         return cmd, nxt
 
     nan = np.full(len(arms), np.nan)
+    path_state: dict[str, Any] = {}
 
     if stop:
         # the e-stop holds the arms where they are now: zero commanded motion from this tick
@@ -525,7 +630,19 @@ def servo_step(
         if np.all(pe <= config.approach_tolerance) and np.all(re <= config.axis_tolerance):
             phase, since = Phase.CLOSE_IN, t
         else:
-            tasks = _tasks(robot, arms, target.T_body_tcp(ahead, approach=True), config, approach=True)
+            if target.q_approach is not None and np.any(pe > config.pre_catch_radius):
+                path, index = state.path, state.path_index
+                if state.path_key != target.key:
+                    path, index = pre_catch_path(robot, q_ref, target, scene, now, config), 0
+                    path_state.update(path=path, path_key=target.key, path_index=0)
+                if path is not None and index < len(path):
+                    q_js, index = _follow(robot, arms, q_ref, path, index, config)
+                    if scene is None or not scene.in_collision(q_js, now):
+                        path_state["path_index"] = index
+                        q_js = _apertures(robot, q_js, arms, open_ap)
+                        return _out(q_js, open_ap, False, pe, re, "pre_catch", phase, since)
+            T_goal = _standoff_poses(robot, arms, q_meas, target.T_body_tcp(ahead), target.approach_distance, config)
+            tasks = _tasks(robot, arms, T_goal, config, approach=True)
             return _track(robot, arms, q_ref, tasks, config, config.approach_speed, feed, scene, now,
                           open_ap, False, pe, re, phase, since, _out)  # fmt: skip
     pe, re = _errors(robot, arms, q_meas, _tasks(robot, arms, target.T_body_tcp(now), config))
@@ -590,5 +707,6 @@ __all__ = [
     "ServoConfig",
     "ServoState",
     "as_target",
+    "pre_catch_path",
     "servo_step",
 ]
