@@ -675,25 +675,23 @@ class CollisionScene:
             sel, d = sel[keep], d[keep]
             results = [r for r, k in zip(results, keep.tolist()) if k]
         n = len(sel)
-        p1 = np.empty((n, 3))
-        p2 = np.empty((n, 3))
-        n12 = np.empty((n, 3))
-        for i, res in enumerate(results):
-            p1[i] = res.getNearestPoint1()
-            p2[i] = res.getNearestPoint2()
-            n12[i] = res.normal
+        pa = np.empty((n, 3))
+        pb = np.empty((n, 3))
+        coal_n = np.empty((n, 3))
         # pinocchio orders a pair (min index, max index): swap back so that a is the arm side
-        swap = self._swap[sel][:, None]
-        pa = np.where(swap, p2, p1)
-        pb = np.where(swap, p1, p2)
-        coal_n = np.where(swap, -n12, n12)
+        for i, (res, swap) in enumerate(zip(results, self._swap[sel].tolist())):
+            if swap:
+                pa[i], pb[i], coal_n[i] = res.getNearestPoint2(), res.getNearestPoint1(), -res.normal
+            else:
+                pa[i], pb[i], coal_n[i] = res.getNearestPoint1(), res.getNearestPoint2(), res.normal
         gap = pb - pa
-        length = np.linalg.norm(gap, axis=1)
+        length = np.sqrt(np.einsum("ij,ij->i", gap, gap))
         # the witness points give the normal exactly when apart; coal's normal when touching
-        apart = (length > 1e-9) & (d > 0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            nrm = np.where(apart[:, None], gap / length[:, None],
-                           coal_n / np.maximum(np.linalg.norm(coal_n, axis=1), 1e-12)[:, None])
+        nrm = gap / np.maximum(length, 1e-300)[:, None]
+        touching = (length <= 1e-9) | (d <= 0)
+        if touching.any():
+            cn = coal_n[touching]
+            nrm[touching] = cn / np.maximum(np.linalg.norm(cn, axis=1), 1e-12)[:, None]
         ga, gb = self._pair_a[sel], self._pair_b[sel]
         return Distances(
             distance=d, p_a=pa, p_b=pb, normal=nrm,
