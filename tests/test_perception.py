@@ -366,3 +366,22 @@ def test_simulated_perception_with_a_static_background_needs_and_uses_the_camera
     est = sim.observe(T_cw, 0.0, T_camera_world=T_cw)  # object frame = world frame
     assert est.found and np.linalg.norm(est.T_camera_object[:3, 3] - T_cw[:3, 3]) < 0.005
     assert (sim.last_frame.labels == -1).mean() > 0.5  # the ground fills most of the view
+
+
+def test_an_initial_pose_lets_the_tracker_lock_onto_a_view_cut_off_by_the_image_border() -> None:
+    from graspkit.mesh import load_mesh
+    from graspkit.perception.icp import ObjectModel
+    from graspkit.perception.tracker import Tracker
+
+    mesh = load_mesh("crawler").trimesh
+    seq = pipe_trajectory(1 / 30, 30.0, start=11.7)  # the crawler is half out of the view
+    frame = pipe_renderer(mesh, CAMERA, noise=DepthNoise(), seed=2).render([seq.T_camera_object[0]], seq.T_camera_world)
+    T = seq.T_camera_object[0]
+    detector = ColourSegmentationDetector(colour=OBJECT_COLOUR)
+    assert detector(frame.rgb)[0].touches_border(CAMERA.width, CAMERA.height)
+    model = ObjectModel.from_mesh(mesh, OBJECT_COLOUR)
+    blind = Tracker(model, CAMERA, detector).update(frame.rgb, frame.depth, 0.0)
+    guess = T @ make_transform(rpy_to_matrix([0.03, -0.02, 0.05]), [0.01, -0.01, 0.008])
+    primed = Tracker(model, CAMERA, detector, initial_pose=guess).update(frame.rgb, frame.depth, 0.0)
+    assert not blind.found  # a cut-off view is never acquired blind (it is ambiguous)
+    assert primed.found and np.linalg.norm(primed.T_camera_object[:3, 3] - T[:3, 3]) < 0.003

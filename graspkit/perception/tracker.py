@@ -153,8 +153,10 @@ class Tracker:
         camera: intrinsics of the frames.
         detector: any ``(rgb) -> list[Box]`` callable.
         config: tracker settings.
-        initial_pose: optional first guess of ``T_camera_object`` (else the first detection is
-            acquired from orientation hypotheses).
+        initial_pose: optional first guess of ``T_camera_object`` (e.g. the planner's nominal
+            pose). The first frames are then tracked from it directly, even when the object is
+            cut off by the image border; if that fails, or without it, the first detection is
+            acquired from orientation hypotheses.
         seed: seed of the crop subsampling.
     """
 
@@ -176,6 +178,7 @@ class Tracker:
         self._state: EkfState | None = None
         self._misses = 0
         self._hint: Transform | None = None if initial_pose is None else np.asarray(initial_pose, dtype=float)
+        self._prior: Transform | None = self._hint  # consumed by the first lock
 
     @property
     def found(self) -> bool:
@@ -208,13 +211,18 @@ class Tracker:
             cam = self.camera
             crop_box = box.grown(cfg.box_margin, cam.width, cam.height)
             if tracking:
-                result = self._track(rgb, depth, crop_box)
-            elif not box.touches_border(cam.width, cam.height, cfg.box_margin):
+                result = self._track(rgb, depth, crop_box, self._state.T_camera_object)  # type: ignore[union-attr]
+            elif self._prior is not None:
+                result = self._track(rgb, depth, crop_box, self._prior)
+                if result is not None and not self._acceptable(result):
+                    result = None
+            if result is None and not tracking and not box.touches_border(cam.width, cam.height, cfg.box_margin):
                 result = self._acquire(rgb, depth, crop_box)
             accepted = result is not None and self._acceptable(result)
         if accepted and result is not None:
             if self._state is None:
                 self._state = ekf_init(result.T_camera_object, stamp, cfg.ekf)
+                self._prior = None
             else:
                 Rn = cfg.ekf.measurement_covariance() + cfg.icp_covariance_scale**2 * result.covariance
                 if box is not None and box.touches_border(self.camera.width, self.camera.height, cfg.box_margin):
@@ -233,8 +241,7 @@ class Tracker:
         return crop_cloud(rgb, depth, box, self.camera, max_points=self.config.max_points,
                           centre=centre, radius=radius, rng=self._rng)  # fmt: skip
 
-    def _track(self, rgb: NDArray[np.uint8], depth: DepthImage, box: Box) -> IcpResult | None:
-        T_pred = self._state.T_camera_object  # type: ignore[union-attr]
+    def _track(self, rgb: NDArray[np.uint8], depth: DepthImage, box: Box, T_pred: Transform) -> IcpResult | None:
         cloud = self._crop(rgb, depth, box, T_pred)
         if len(cloud) < self.config.icp.min_correspondences:
             return None
