@@ -35,15 +35,18 @@ class FallbackConfig:
 
     Attributes:
         period: time between two checks of the monitor thread [s].
-        confirm: consecutive failed checks before a switch (hysteresis), >= 1.
+        confirm: consecutive failed checks before a switch (hysteresis), >= 1. The default (six
+            checks, 0.6 s at the default period) outlasts half a period of the UAV's ~1 Hz hover
+            oscillation: a grasp that leaves the feasible set for part of a swing comes back by
+            itself, and switching on every swing chatters (measured in docs/benchmarks.md).
         min_dwell: least time on a grasp before switching away from it [s].
         top: feasible grasps per arm re-checked by each :meth:`GraspPlan.update` (None = all);
             the planner keeps them best single-gripper quality first.
     """
 
     period: float = 0.1
-    confirm: int = 2
-    min_dwell: float = 0.3
+    confirm: int = 6
+    min_dwell: float = 1.0
     top: int | None = 12
 
     def __post_init__(self) -> None:
