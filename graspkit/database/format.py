@@ -201,7 +201,7 @@ def encode(meta: Mapping[str, Any], columns: Mapping[str, Any]) -> list[Buffer]:
     out: list[Buffer] = [header.tobytes(), meta_bytes, bytes(table_offset - meta_offset - len(meta_bytes))]
     out.append(table_bytes)
     position = table_offset + len(table_bytes)
-    for (offset, chunk) in zip(table["offset"].tolist(), chunks):
+    for offset, chunk in zip(table["offset"].tolist(), chunks):
         out.append(bytes(offset - position))
         out.append(chunk)
         position = offset + memoryview(chunk).nbytes
@@ -210,7 +210,7 @@ def encode(meta: Mapping[str, Any], columns: Mapping[str, Any]) -> list[Buffer]:
 
 def to_bytes(meta: Mapping[str, Any], columns: Mapping[str, Any]) -> bytes:
     """The whole file as one ``bytes`` object (tests, network transfer)."""
-    return b"".join(bytes(c) for c in encode(meta, columns))
+    return b"".join(encode(meta, columns))
 
 
 def write_file(path: str | Path, meta: Mapping[str, Any], columns: Mapping[str, Any]) -> None:
