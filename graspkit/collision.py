@@ -44,26 +44,55 @@ DECOMPOSITION_FORMAT = 1
 
 
 @njit(cache=True)
+def _boxes_apart(ca, Ra, ha, cb, Rb, hb, R, AR, t):  # pragma: no cover
+    """Separating-axis test of two oriented boxes (Gottschalk): True if provably disjoint.
+    ``R``, ``AR`` (3, 3) and ``t`` (3,) are scratch buffers (no allocation per pair)."""
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = Ra[0, i] * Rb[0, j] + Ra[1, i] * Rb[1, j] + Ra[2, i] * Rb[2, j]
+            AR[i, j] = abs(R[i, j]) + 1e-9
+    for i in range(3):
+        t[i] = (Ra[0, i] * (cb[0] - ca[0]) + Ra[1, i] * (cb[1] - ca[1]) + Ra[2, i] * (cb[2] - ca[2]))
+    for i in range(3):  # axes of a
+        if abs(t[i]) > ha[i] + hb[0] * AR[i, 0] + hb[1] * AR[i, 1] + hb[2] * AR[i, 2]:
+            return True
+    for j in range(3):  # axes of b
+        rb = hb[j]
+        ra = ha[0] * AR[0, j] + ha[1] * AR[1, j] + ha[2] * AR[2, j]
+        if abs(t[0] * R[0, j] + t[1] * R[1, j] + t[2] * R[2, j]) > ra + rb:
+            return True
+    for i in range(3):  # cross products a_i × b_j
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        for j in range(3):
+            j1, j2 = (j + 1) % 3, (j + 2) % 3
+            ra = ha[i1] * AR[i2, j] + ha[i2] * AR[i1, j]
+            rb = hb[j1] * AR[i, j2] + hb[j2] * AR[i, j1]
+            if abs(t[i2] * R[i1, j] - t[i1] * R[i2, j]) > ra + rb:
+                return True
+    return False
+
+
+@njit(cache=True)
 def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, is_static, margin):  # pragma: no cover
     """Mask of ``pairs`` whose bounding volumes come within ``margin`` (see ``_near``)."""
     out = np.zeros(len(pairs), dtype=np.bool_)
+    grown = np.empty(3)
+    R = np.empty((3, 3))
+    AR = np.empty((3, 3))
+    t = np.empty(3)
     for n in range(len(pairs)):
         k = pairs[n]
         a, b = pa[k], pb[k]
         d0 = centres[a, 0] - centres[b, 0]
         d1 = centres[a, 1] - centres[b, 1]
         d2 = centres[a, 2] - centres[b, 2]
-        gap = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a] - radius[b]
-        if is_static[b] and gap <= margin:
-            # sphere a against the box of b, in b's box frame
-            ex = 0.0
-            for c in range(3):
-                loc = rotations[b, 0, c] * d0 + rotations[b, 1, c] * d1 + rotations[b, 2, c] * d2
-                e = abs(loc) - half[b, c]
-                if e > 0.0:
-                    ex += e * e
-            gap = max(gap, math.sqrt(ex) - radius[a])
-        out[n] = gap <= margin
+        if math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a] - radius[b] > margin:
+            continue
+        # box a grown by the margin contains every point within margin of a: if it misses
+        # box b, the pair is farther apart than margin
+        for c in range(3):
+            grown[c] = half[a, c] + margin
+        out[n] = not _boxes_apart(centres[a], rotations[a], grown, centres[b], rotations[b], half[b], R, AR, t)
     return out
 
 
@@ -554,10 +583,10 @@ class CollisionScene:
     def _near(self, placed: tuple[FloatArray, FloatArray], pairs: np.ndarray, margin: float) -> np.ndarray:
         """Pairs whose bounding volumes come within ``margin``.
 
-        The bound is the larger of sphere–sphere and, for static pieces (airframe, safe volume,
-        object), sphere–box: a safe-volume cylinder's sphere alone would let every arm piece
-        through. A compiled loop over the pairs (~1600 on the aerial robot) costs a few µs where
-        the equivalent numpy expressions cost ~100 µs of temporaries.
+        Two conservative tests in one compiled loop over the pairs (~1600 on the aerial robot, a
+        few µs where numpy temporaries cost ~100 µs): bounding spheres, then a separating-axis
+        test of the oriented bounding boxes with box a grown by ``margin`` (spheres alone let a
+        safe-volume cylinder, a 1.3 m disc, pass every arm piece, and are loose on long links).
         """
         centres, rotations = placed
         keep = _near_pairs(pairs, self._pair_a, self._pair_b, centres, rotations, self._radius,
