@@ -22,7 +22,14 @@ from graspkit.fallback import FallbackConfig, FallbackMonitor
 from graspkit.mission import Mission, MissionConfig
 from graspkit.planner import GraspPlan, PlannerConfig, plan_grasps
 from graspkit.robot import Robot
-from graspkit.scenario import ArmLag, EstimateStream, ObjectMotion, PoseNoise, UavMotion, relative_pose
+from graspkit.scenario import (
+    ArmLag,
+    EstimateStream,
+    ObjectMotion,
+    PoseNoise,
+    UavMotion,
+    relative_pose,
+)
 from graspkit.servo import GraspTarget
 from graspkit.simulator import (
     Episode,

@@ -13,7 +13,14 @@ from graspkit.fallback import FallbackConfig, FallbackMonitor
 from graspkit.mission import Mission, MissionConfig
 from graspkit.planner import plan_grasps
 from graspkit.robot import load_robot
-from graspkit.scenario import ArmLag, EstimateStream, ObjectMotion, PoseNoise, UavMotion, relative_pose
+from graspkit.scenario import (
+    ArmLag,
+    EstimateStream,
+    ObjectMotion,
+    PoseNoise,
+    UavMotion,
+    relative_pose,
+)
 from graspkit.servo import GraspTarget, Phase
 from graspkit.simulator import (
     Episode,
