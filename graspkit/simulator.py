@@ -590,7 +590,7 @@ def plot_joints(path: str | Path, robot: Robot, result: EpisodeResult, *, title:
     tr = result.trace
     t = tr["time"]
     arms = robot.arm_names
-    fig, axes = plt.subplots(len(arms), 1, figsize=(9, 2.8 * len(arms)), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(len(arms), 1, figsize=(11, 2.8 * len(arms)), sharex=True, squeeze=False)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, arm in zip(axes[:, 0], arms):
         for j, qi in enumerate(robot.arm_q_indices(arm)):
@@ -604,7 +604,7 @@ def plot_joints(path: str | Path, robot: Robot, result: EpisodeResult, *, title:
         if np.isfinite(result.time_to_grasp):
             ax.axvline(result.time_to_grasp, color="g", ls="-.", lw=1.0)
         ax.set_ylabel(f"{arm} joints [rad]")
-        ax.legend(fontsize=7, ncol=4, loc="lower right")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(title or f"joint targets (dashed) and actual joints (solid), seed {result.seed}")

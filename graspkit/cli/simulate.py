@@ -1,0 +1,92 @@
+"""``graspkit simulate``: seeded closed-loop grasp episodes with hover oscillation and noisy estimates."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register the ``simulate`` sub-command."""
+    p = subparsers.add_parser(
+        "simulate",
+        help="simulate seeded grasp episodes (servo, fallback, mission) and print their metrics",
+        description="Plan the dual grasps of an object once, then run seeded closed-loop episodes: "
+        "the UAV hovers with an oscillation, the object is still or moving, pose estimates arrive "
+        "late and noisy, the arms lag their commands and the grippers take time to close. Prints "
+        "one row per episode and the totals.",
+    )
+    p.add_argument("--robot", default="aerial_dual_arm_4dof", help="robot name or URDF path")
+    p.add_argument("--object", default="crawler", help="bundled object, mesh file or .gkdb database")
+    p.add_argument("--episodes", type=int, default=10, help="number of episodes (default 10)")
+    p.add_argument("--oscillation", type=float, default=0.02, help="UAV oscillation amplitude per axis [m]")
+    p.add_argument("--frequency", type=float, default=1.0, help="UAV oscillation frequency [Hz]")
+    p.add_argument("--object-speed", type=float, default=0.0, help="object speed along body x [m/s]")
+    p.add_argument("--noise", type=float, default=0.005, help="estimate position noise std per axis [m]")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episode i: seed + i)")
+    p.add_argument(
+        "--object-pose", nargs=6, type=float, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"), default=None,
+        help="object pose in the body frame at hover [m, rad] (default: the crawler pose of docs/servo.md)",
+    )  # fmt: skip
+    p.add_argument("--duration", type=float, default=6.0, help="longest episode [s] (default 6)")
+    p.add_argument("--rate", type=float, default=30.0, help="servo rate [Hz] (default 30)")
+    p.add_argument("--backend", choices=("qp", "dls"), default="qp", help="servo IK backend (default qp)")
+    p.add_argument("--perception", action="store_true",
+                   help="estimates from rendered RGB-D frames and the tracker instead of noisy truth (slow)")  # fmt: skip
+    p.add_argument("--record", metavar="OUT.npz", help="write the per-tick traces (keys in docs/servo.md)")
+    p.add_argument("--plot", metavar="OUT.png", help="draw target vs actual joints with the switches (Fig. 15)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate and print."""
+    from graspkit.demo import DEFAULT_OBJECT_POSE, ScenarioConfig, load_database, simulate
+    from graspkit.errors import ConfigError
+    from graspkit.robot import load_robot
+    from graspkit.servo import ServoConfig
+    from graspkit.simulator import SimConfig, plot_joints, save_record
+
+    if args.rate <= 10:
+        raise ConfigError("--rate", f"must be > 10 Hz, got {args.rate}")
+    robot = load_robot(args.robot)
+    gripper = robot.arm(robot.arm_names[0]).gripper or "strong"
+    db = load_database(args.object, gripper)
+    scenario = ScenarioConfig(
+        object_pose=tuple(args.object_pose) if args.object_pose else DEFAULT_OBJECT_POSE,
+        oscillation=args.oscillation, frequency=args.frequency, object_speed=args.object_speed,
+        noise=args.noise,
+    )  # fmt: skip
+    dt = 1.0 / args.rate
+    record = bool(args.record or args.plot)
+    config = SimConfig(
+        duration=args.duration, record=record,
+        servo=ServoConfig(dt=dt, backend=args.backend, lead_time=0.05 + dt),
+    )  # fmt: skip
+    result, plan = simulate(robot, db, scenario, episodes=args.episodes, seed=args.seed, config=config,
+                            perception=args.perception)  # fmt: skip
+    if args.record:
+        save_record(args.record, robot, result.episodes, object_name=str(args.object))
+    if args.plot:
+        shown = next((e for e in result.episodes if e.switches), result.episodes[0])
+        plot_joints(args.plot, robot, shown, title=f"{args.object}: joints of episode seed {shown.seed}")
+    if args.json:
+        print(json.dumps(result.to_dict()))
+        return 0
+    print(f"{robot.name} × {args.object}: {len(plan.grasps)} ranked dual grasps; oscillation "
+          f"{args.oscillation} m at {args.frequency} Hz, object speed {args.object_speed} m/s, noise {args.noise} m")  # fmt: skip
+    print(f"{'seed':>6} {'result':>8} {'t_grasp[s]':>10} {'switches':>8} {'clear[m]':>9} "
+          f"{'qdot_max':>8} {'viol':>5} {'contact[mm]':>11}")  # fmt: skip
+    for e in result.episodes:
+        t = f"{e.time_to_grasp:.2f}" if e.success or e.reason == "missed" else "-"
+        c = f"{1000 * e.contact_error:.1f}" if e.contact_error == e.contact_error else "-"
+        print(f"{e.seed:>6} {e.reason:>8} {t:>10} {e.switches:>8} {e.min_clearance:>9.3f} "
+              f"{e.max_joint_speed:>8.2f} {e.limit_violations:>5} {c:>11}")  # fmt: skip
+    print(f"success {result.success_rate:.0%} ({sum(e.success for e in result.episodes)}/{len(result.episodes)}), "
+          f"switches {result.switches}, limit violations {result.limit_violations}, "
+          f"safe-volume intrusions {result.intrusions}, min clearance {result.min_clearance:.3f} m")  # fmt: skip
+    for path in (args.record, args.plot):
+        if path:
+            print(f"wrote {path}")
+    return 0
