@@ -145,31 +145,48 @@ def main() -> None:
     # ranking N dual candidates including wrench construction
     for name, fn, rho in (("ellipsoid", ellipsoid_pairs, 0.07), ("box", box_pairs, 0.1)):
         p, n = dual(fn, rng, args.n)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         q = evaluate_grasps(p, n, np.zeros(3), rho, cfg, metrics=("force_closure", "ferrari_canny"))
         order, score = rank_grasps(q, by=("force_closure", "ferrari_canny"))
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
         t0 = time.perf_counter()
         wrench_basis(p, n, np.zeros(3), rho, cfg)
         dw = time.perf_counter() - t0
-        print(f"rank {args.n} dual {name:9s}: {dt:.3f} s incl. wrenches ({dw * 1e3:.0f} ms of it),"
-              f" {dt / args.n * 1e6:.1f} µs per grasp; best ε {score[0]:.4f}")  # fmt: skip
+        print(f"rank {args.n} dual {name:9s}: {dt:.3f} s wall, {dc:.3f} s CPU incl. wrenches"
+              f" ({dw * 1e3:.0f} ms of it), {dc / args.n * 1e6:.1f} µs CPU per grasp;"
+              f" best ε {score[0]:.4f}")  # fmt: skip
+
+    # the planner's call: ε and the aerial task metric of dual candidates
+    p, n = dual(ellipsoid_pairs, rng, 2000)
+    T = aerial_task_wrenches(0.5, np.zeros(3), 0.07)
+    c0 = time.process_time()
+    evaluate_grasps(p, n, np.zeros(3), 0.07, cfg, task=T,
+                    metrics=("force_closure", "ferrari_canny", "task"))  # fmt: skip
+    dt = time.process_time() - c0
+    t0 = time.process_time()
+    W = wrench_basis(p[:n_q], n[:n_q], np.zeros(3), 0.07, cfg)
+    for w in W:
+        qhull.qhull_ferrari_canny(w)
+        qhull.qhull_task_metric(w, T)
+    dq = (time.process_time() - t0) / n_q
+    print(f"dual ellipsoid ε + aerial task metric (28 rows): {dt / 2000 * 1e6:.1f} µs CPU per "
+          f"grasp | Qhull {dq * 1e3:.2f} ms | ratio {dq / (dt / 2000):.0f}x")  # fmt: skip
 
     # database: single-gripper candidates with soft fingers, all four metrics
     soft = QualityConfig(mu=0.5, soft_mu=0.004)
     p, n = ellipsoid_pairs(rng, 5000)
     T = aerial_task_wrenches(0.5, np.zeros(3), 0.07)
-    t0 = time.perf_counter()
+    c0 = time.process_time()
     q = evaluate_grasps(p, n, np.zeros(3), 0.07, soft, task=T)
-    dt = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    dt = time.process_time() - c0
+    t0 = time.process_time()
     for i in range(min(n_q, 60)):
         W = wrench_basis(p[i], n[i], np.zeros(3), 0.07, soft)[0]
         qhull.qhull_ferrari_canny(W)
         qhull.qhull_volume(W)
         qhull.qhull_task_metric(W, T)
-    dq = (time.perf_counter() - t0) / min(n_q, 60)
-    print(f"score 5000 single-gripper soft (20 wrenches), all 4 metrics: {dt:.3f} s, "
+    dq = (time.process_time() - t0) / min(n_q, 60)
+    print(f"score 5000 single-gripper soft (20 wrenches), all 4 metrics: {dt:.3f} s CPU, "
           f"{dt / 5000 * 1e6:.1f} µs per grasp | Qhull {dq * 1e3:.2f} ms | ratio "
           f"{dq / (dt / 5000):.0f}x; {q.force_closure.mean():.0%} force closure")  # fmt: skip
 

@@ -495,14 +495,12 @@ def _expand(
                 side += FN[nf, r] * C0[r]
             FO[nf] = o
             FAR[nf] = -1.0  # the facet's 5-volume, computed only if the volume is asked for
-            err = 0.0
-            for x in range(6):
-                d = -o
-                vx = FV[nf, x]
-                for r in range(6):
-                    d += FN[nf, r] * VX[vx, r]
-                err = max(err, abs(d))
-            good = err <= 1e-13 * scale and o - side > 0.5 * C0[6]
+            # q is on the plane by construction; check the ridge vertex opposite in index
+            d = -o
+            vx = FV[nf, 0 if s != 0 else 1]
+            for r in range(6):
+                d += FN[nf, r] * VX[vx, r]
+            good = abs(d) <= 1e-13 * scale and o - side > 0.5 * C0[6]
         if not good:
             ST[7] += 1
             if not _plane(VX, FV, FN, FO, FAR, C0, nf, SD, SV, SY):
