@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from graspkit.errors import ConfigError
-from graspkit.ik import IKConfig, IKTask, dls_step, qp_step, task_residual
+from graspkit.ik import IKConfig, IKTask, dls_step, qp_step
 from graspkit.planner import GraspPlan, PlannedGrasp
 from graspkit.robot import Robot
 from graspkit.transforms import axis_angle_to_matrix, invert, make_transform
@@ -337,48 +337,61 @@ def _tasks(
     plans the approaching pose the same way)."""
     tasks = []
     for k, a in enumerate(arms):
-        if robot.arm(a).dof >= 6:
-            mode = "pose"
-        else:
-            mode = "position" if approach else "position_axis"
         tasks.append(
             IKTask(
-                T_body_target=T[k], mode=mode, axis="closing", position_weights=config.position_weights,
+                T_body_target=T[k], mode=_mode(robot, a, approach), axis="closing", position_weights=config.position_weights,
                 orientation_weights=config.orientation_weights,
             )
         )  # fmt: skip
     return tasks
 
 
-def _errors(robot: Robot, arms: tuple[str, ...], q: FloatArray, tasks: list[IKTask]) -> tuple[FloatArray, FloatArray]:
-    """Position and axis errors of the TCPs at ``q`` against ``tasks``."""
+def _mode(robot: Robot, arm: str, approach: bool) -> str:
+    if robot.arm(arm).dof >= 6:
+        return "pose"
+    return "position" if approach else "position_axis"
+
+
+def _errors(
+    robot: Robot, arms: tuple[str, ...], q: FloatArray, T: Transform, *, approach: bool = False
+) -> tuple[FloatArray, FloatArray]:
+    """Position [m] and task orientation [rad] errors of the TCPs at ``q`` against targets ``T``.
+
+    The same norms as :func:`graspkit.ik.task_residual` for the servo's tasks (all position
+    weights equal, no slack), computed without building tasks: this runs several times a tick.
+    """
     pe = np.empty(len(arms))
     re = np.empty(len(arms))
-    for k, (arm, task) in enumerate(zip(arms, tasks)):
-        T, J = robot.tcp_pose_and_jacobian(arm, q)
-        _, _, pe[k], re[k] = task_residual(task, T, J)
+    for k, arm in enumerate(arms):
+        X = robot.tcp_pose(arm, q)
+        pe[k] = float(np.linalg.norm(T[k, :3, 3] - X[:3, 3]))
+        mode = _mode(robot, arm, approach)
+        if mode == "pose":
+            c = (np.trace(T[k, :3, :3] @ X[:3, :3].T) - 1.0) / 2.0
+            re[k] = float(np.arccos(np.clip(c, -1.0, 1.0)))
+        elif mode == "position_axis":
+            re[k] = float(np.arccos(np.clip(X[:3, 1] @ T[k, :3, 1], -1.0, 1.0)))
+        else:
+            re[k] = 0.0
     return pe, re
 
 
 def _speed_limited(
-    robot: Robot, arms: tuple[str, ...], q: FloatArray, tasks: list[IKTask], step: float, feed: FloatArray
-) -> list[IKTask]:
-    """Tasks whose target positions are at most ``step + |feed_k|`` [m] from the TCPs at ``q``.
+    robot: Robot, arms: tuple[str, ...], q: FloatArray, T: Transform, step: float, feed: FloatArray
+) -> Transform:
+    """Targets whose positions are at most ``step + |feed_k|`` [m] from the TCPs at ``q``.
 
     ``feed (n_arms,)`` is how far each target point moves in one tick [m]: the bound is relative
     to the moving target, so a moving object is caught up with at the same speed as a still one.
     """
-    out = []
-    for k, (arm, task) in enumerate(zip(arms, tasks)):
+    out = np.array(T, dtype=float)
+    for k, arm in enumerate(arms):
         p = robot.tcp_pose(arm, q)[:3, 3]
-        T = np.array(task.T_body_target)
-        d = T[:3, 3] - p
+        d = out[k, :3, 3] - p
         n = float(np.linalg.norm(d))
         limit = step + float(feed[k])
         if n > limit:
-            T[:3, 3] = p + d * (limit / n)
-            task = task.with_target(T)
-        out.append(task)
+            out[k, :3, 3] = p + d * (limit / n)
     return out
 
 
@@ -626,7 +639,7 @@ def servo_step(
     closed_ap = np.maximum(np.asarray(target.width) - config.squeeze, 0.0)
     feed = _point_speeds(target.T_body_tcp(ahead), ahead, twist) * config.dt
     if phase is Phase.APPROACH:
-        pe, re = _errors(robot, arms, q_meas, _tasks(robot, arms, target.T_body_tcp(now, approach=True), config, approach=True))
+        pe, re = _errors(robot, arms, q_meas, target.T_body_tcp(now, approach=True), approach=True)
         if np.all(pe <= config.approach_tolerance) and np.all(re <= config.axis_tolerance):
             phase, since = Phase.CLOSE_IN, t
         else:
@@ -642,16 +655,15 @@ def servo_step(
                         q_js = _apertures(robot, q_js, arms, open_ap)
                         return _out(q_js, open_ap, False, pe, re, "pre_catch", phase, since)
             T_goal = _standoff_poses(robot, arms, q_meas, target.T_body_tcp(ahead), target.approach_distance, config)
-            tasks = _tasks(robot, arms, T_goal, config, approach=True)
-            return _track(robot, arms, q_ref, tasks, config, config.approach_speed, feed, scene, now,
+            return _track(robot, arms, q_ref, T_goal, True, config, config.approach_speed, feed, scene, now,
                           open_ap, False, pe, re, phase, since, _out)  # fmt: skip
-    pe, re = _errors(robot, arms, q_meas, _tasks(robot, arms, target.T_body_tcp(now), config))
-    tasks = _tasks(robot, arms, target.T_body_tcp(ahead), config)
+    pe, re = _errors(robot, arms, q_meas, target.T_body_tcp(now))
+    T_aim = target.T_body_tcp(ahead)
     if phase is Phase.CLOSE_IN:
         if np.all(pe <= config.grasp_tolerance) and np.all(re <= config.axis_tolerance):
             phase, since = Phase.CLOSE, t
         else:
-            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, feed, scene, now,
+            return _track(robot, arms, q_ref, T_aim, False, config, config.close_in_speed, feed, scene, now,
                           open_ap, False, pe, re, phase, since, _out)  # fmt: skip
     if phase is Phase.CLOSE:
         closed = (
@@ -662,7 +674,7 @@ def servo_step(
             phase, since = Phase.HOLD, t
         else:
             # keep tracking the grasp while the fingers close (the object and the UAV move)
-            return _track(robot, arms, q_ref, tasks, config, config.close_in_speed, feed, scene, now,
+            return _track(robot, arms, q_ref, T_aim, False, config, config.close_in_speed, feed, scene, now,
                           closed_ap, True, pe, re, phase, since, _out)  # fmt: skip
     # hold: the arms keep their command, the grippers stay closed
     return _out(_apertures(robot, q_prev.copy(), arms, closed_ap), closed_ap, True, pe, re, "hold",
@@ -677,7 +689,8 @@ def _track(
     robot: Robot,
     arms: tuple[str, ...],
     q_ref: FloatArray,
-    tasks: list[IKTask],
+    T: Transform,
+    approach: bool,
     config: ServoConfig,
     speed: float,
     feed: FloatArray,
@@ -692,8 +705,9 @@ def _track(
     out: Any,
 ) -> tuple[ServoCommand, ServoState]:
     """One speed-limited IK step of the arms toward ``tasks`` and the gripper command."""
-    limited = _speed_limited(robot, arms, q_ref, tasks, speed * config.dt, feed)
-    q_cmd, reason = _ik(robot, arms, q_ref, limited, config, scene, T_body_object)
+    limited = _speed_limited(robot, arms, q_ref, T, speed * config.dt, feed)
+    tasks = _tasks(robot, arms, limited, config, approach=approach)
+    q_cmd, reason = _ik(robot, arms, q_ref, tasks, config, scene, T_body_object)
     # the fingers get their set-point: the gripper's own controller times the closing
     q_cmd = _apertures(robot, q_cmd, arms, aperture)
     return out(q_cmd, _current_aperture(robot, q_cmd, arms), close, pe, re, reason, phase, since)  # type: ignore[no-any-return]
