@@ -650,18 +650,19 @@ class CollisionScene:
     def closer_than(
         self, q: Any, threshold: float, T_body_object: Any = None, *, arms: Sequence[str] | None = None,
         groups: Sequence[str] = GROUPS,
-    ) -> IntArray:
-        """Pair indices whose signed distance at ``q`` is below ``threshold`` [m].
+    ) -> tuple[IntArray, FloatArray]:
+        """Pairs whose signed distance at ``q`` is below ``threshold`` [m], and those distances.
 
-        The lean form of :meth:`distances` for a yes/no clearance check (the QP's post-step
-        test): broad phase at ``threshold``, then only the distance value per candidate.
+        The lean form of :meth:`distances` for a clearance check (the QP's post-step test):
+        broad phase at ``threshold``, then only the distance value per candidate.
         """
         sel = self._select(groups, arms)
         placed = self._place(q, T_body_object)
         gm, gd = self.geometry_model, self.geometry_data
-        out = [k for k in self._near(placed, sel, float(threshold)).tolist()
-               if pin.computeDistance(gm, gd, k).min_distance < threshold]
-        return np.asarray(out, dtype=np.int64)
+        near = self._near(placed, sel, float(threshold))
+        d = np.array([pin.computeDistance(gm, gd, k).min_distance for k in near.tolist()], dtype=float)
+        keep = d < threshold
+        return near[keep], d[keep]
 
     def distances(
         self,

@@ -375,6 +375,29 @@ def test_driving_the_tcp_into_the_safe_volume_stops_the_arm_at_d_safe(aerial6) -
     assert aerial6.within_limits(q)
 
 
+def test_a_pair_already_inside_d_safe_may_only_move_away(ur5) -> None:
+    cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * 0.03
+    scene = CollisionScene(ur5, object_pieces=[cube], d_safe=0.01)
+    q = np.array([0.0, -1.2, 1.4, -0.8, 1.1, 0.4])
+    T = ur5.tcp_pose("arm", q)
+    centre = T[:3, 3] + 0.1 * T[:3, 2]  # 10 cm in front of the tool
+    d = scene.distances(q, make_transform(translation=centre), pairs=("object",))
+    i = int(np.argmin(d.distance))
+    centre = centre - (d.distance[i] - 0.005) * d.normal[i]  # close the gap to 5 mm
+    T_obj = make_transform(translation=centre)
+    before = scene.distances(q, T_obj, pairs=("object",)).minimum
+    assert before == pytest.approx(0.005, abs=5e-4)
+    target = IKTask(T_body_target=make_transform(T[:3, :3], centre), mode="position")  # pull into it
+    moved = 0
+    for _ in range(10):
+        res = qp_step(ur5, "arm", q, target, IKConfig(dt=0.05), scene=scene, T_body_object=T_obj)
+        after = scene.distances(res.q, T_obj, pairs=("object",)).minimum
+        assert after >= min(before, 0.01) - 1e-6  # inside: not closer; outside: not inside
+        moved += res.reason == "step"
+        q, before = np.array(res.q), after
+    assert moved > 0  # a step that keeps its distance is allowed: the arm is not frozen
+
+
 def test_qp_with_scene_keeps_the_arm_off_an_object(ur5) -> None:
     q = np.array([0.0, -1.2, 1.4, -0.8, 1.1, 0.4])
     T_goal = ur5.tcp_pose("arm", q)

@@ -176,10 +176,14 @@ def _solve(P: FloatArray, c: FloatArray, G: FloatArray | None, h: FloatArray | N
 
 
 def _too_close(scene: Any, q: FloatArray, idx: np.ndarray, x: FloatArray, T_body_object: Any,
-               arms: Sequence[str]) -> list[int]:
+               arms: Sequence[str], d_now: dict[int, float]) -> list[int]:
+    """Pairs the step ``x`` leaves below d_safe, except pairs already below it at ``q``
+    (``d_now``) that the step does not bring closer: those may only move away."""
     q_next = q.copy()
     q_next[idx] += x
-    return list(scene.closer_than(q_next, scene.d_safe - _SLACK, T_body_object, arms=arms).tolist())
+    pairs, d_next = scene.closer_than(q_next, scene.d_safe - _SLACK, T_body_object, arms=arms)
+    return [k for k, d in zip(pairs.tolist(), d_next.tolist())
+            if d < min(scene.d_safe, d_now.get(k, np.inf)) - _SLACK]
 
 
 def qp_step(
@@ -225,6 +229,9 @@ def qp_step(
         return IKResult(q.copy(), True, 0, qp["position_error"], qp["orientation_error"], "converged")
     G, h = qp["G"], qp["h"]
     row_of = set() if qp["distances"] is None else set(qp["distances"].pair.tolist())
+    # distances at q of the constrained pairs: one already inside d_safe may only move away
+    d_now = {} if qp["distances"] is None else dict(zip(qp["distances"].pair.tolist(),
+                                                         qp["distances"].distance.tolist()))
     step_dt = config.dt if dt is None else float(dt)
     idx = qp["q_indices"]
     close: list[int] = []
@@ -237,22 +244,24 @@ def qp_step(
             break
         # the dampers are linear in Δθ: a pair from beyond d_influence can close the gap within
         # one step (fast joints, long links): constrain the pairs the step brings below d_safe
-        close = _too_close(scene, q, idx, x, T_body_object, arms)
+        close = _too_close(scene, q, idx, x, T_body_object, arms, d_now)
         new = [k for k in close if k not in row_of]
         if not new:
             break
         row_of.update(new)
         extra = scene.distances(q, T_body_object, pairs=new)
+        d_now.update(zip(extra.pair.tolist(), extra.distance.tolist()))
         G2, h2 = _damper_rows(robot, q, qp["v_indices"], extra, scene.d_safe, config, step_dt, guard=True)
         G = G2 if G is None else np.vstack([G, G2])
         h = h2 if h is None else np.concatenate([h, h2])
     x = np.asarray(x, dtype=float)
     if scene is not None and close:
         # what linearisation still misses (a rotating link's curvature) a backtracking line
-        # search removes: d is continuous and q itself is clear, so a short enough step is safe
+        # search removes: d is continuous, so a short enough step keeps every pair at least
+        # as clear as at q
         for _ in range(_BACKTRACK):
             x = 0.5 * x
-            if not _too_close(scene, q, idx, x, T_body_object, arms):
+            if not _too_close(scene, q, idx, x, T_body_object, arms, d_now):
                 break
         else:
             return IKResult(q.copy(), False, 1, qp["position_error"], qp["orientation_error"], "infeasible")
