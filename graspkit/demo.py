@@ -40,7 +40,7 @@ from graspkit.simulator import (
     TraceEstimates,
     run_episode,
 )
-from graspkit.transforms import pose_from_xyz_rpy
+from graspkit.transforms import invert, pose_from_xyz_rpy
 from graspkit.typed import Transform
 
 #: crawler mock-up pose in the body frame at hover [m, rad] (x, y, z, roll, pitch, yaw): turned a
@@ -187,17 +187,20 @@ def simulate(
         plan = plan_grasps(robot, db, scenario.T_body_object, robot.home, PlannerConfig(), scene=scene)
     target = GraspTarget.from_plan(plan)  # raises with why_empty when the plan is empty
     results: list[EpisodeResult] = []
+    T_body_camera = robot.frame_pose(robot.camera_frame, robot.home) if robot.camera_frame else np.eye(4)
     for i in range(episodes):
-        tracker = _perception(db, seed + i) if perception else None
+        # the tracker starts from the pose the grasps were planned for (the UAV flew there for it)
+        hint = invert(T_body_camera) @ scenario.T_body_object
+        tracker = _perception(db, seed + i, hint) if perception else None
         episode = build_episode(robot, plan, scenario, seed + i, config.duration, perception=tracker)
         results.append(run_episode(robot, db, episode, target, config, scene=scene, grasp_scene=grasp_scene))
     return SimulationResult(tuple(results)), plan
 
 
-def _perception(db: GraspDatabase, seed: int) -> Any:
+def _perception(db: GraspDatabase, seed: int, initial_pose: Transform) -> Any:
     from graspkit.perception import SimulatedPerception
 
-    return SimulatedPerception(db.mesh(), seed=seed)
+    return SimulatedPerception(db.mesh(), seed=seed, initial_pose=initial_pose)
 
 
 @dataclass(frozen=True)

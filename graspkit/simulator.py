@@ -203,6 +203,7 @@ class EpisodeResult:
         contact_error: largest distance of a real contact from its planned place [m] (NaN
             without a grasp).
         reason: ``grasped``, ``missed`` (closed off the contacts), ``timeout`` or ``stopped``.
+        estimates: object-pose estimates that arrived during the episode.
         events: the monitor's switch events.
         final_key: the grasp executed at the end.
         trace: per-tick arrays when recorded (see :func:`save_record`), else None.
@@ -219,6 +220,7 @@ class EpisodeResult:
     intrusions: int
     contact_error: float
     reason: str
+    estimates: int = 0
     events: tuple[Any, ...] = ()
     final_key: tuple[Any, ...] | None = None
     trace: dict[str, Any] | None = field(default=None, repr=False)
@@ -237,6 +239,7 @@ class EpisodeResult:
             "intrusions": int(self.intrusions),
             "contact_error": None if not np.isfinite(self.contact_error) else round(float(self.contact_error), 5),
             "reason": self.reason,
+            "estimates": int(self.estimates),
             "events": [e.to_dict() for e in self.events],
         }
 
@@ -384,6 +387,7 @@ def run_episode(
     for signal in ("start", "take_off_done", "reached"):
         mission.emit(signal, 0.0)
     found = False
+    n_estimates = 0
     latest: Transform | None = None
     pose_filter = PoseFilter(config.filter) if config.filter is not None else None
     T_wb_prev = np.asarray(episode.uav.T_world_body(0.0))
@@ -403,6 +407,7 @@ def run_episode(
         T_bo = invert(T_wb) @ T_wo
         batch = episode.estimates.poll(t, dt, T_bo, T_body_camera)
         arrived = bool(batch)
+        n_estimates += len(batch)
         for stamp, T_est in batch:
             latest = T_est
             if pose_filter is not None:
@@ -512,7 +517,7 @@ def run_episode(
         seed=episode.seed, success=success, time_to_grasp=t_grasp, switches=len(events),
         min_clearance=float(min_clear) if np.isfinite(min_clear) else config.clearance_range,
         max_joint_speed=max_speed, max_speed_ratio=max_ratio, limit_violations=violations,
-        intrusions=intrusions, contact_error=contact_err, reason=reason, events=events,
+        intrusions=intrusions, contact_error=contact_err, reason=reason, estimates=n_estimates, events=events,
         final_key=state.key, trace=trace,
     )  # fmt: skip
 

@@ -195,3 +195,24 @@ def test_an_episode_built_for_a_scenario_uses_its_seeded_world():
     np.testing.assert_array_equal(e1.uav.phases, e2.uav.phases)
     assert not np.allclose(e1.uav.phases, e3.uav.phases)
     assert replace(ScenarioConfig(), object_speed=0.02).object_speed == 0.02
+
+
+def test_perception_estimates_render_track_and_arrive_after_the_latency():
+    from graspkit.perception import SimulatedPerception
+    from graspkit.simulator import PerceptionEstimates
+    from graspkit.transforms import invert, pose_from_xyz_rpy
+
+    robot, db, _, _ = _setup()
+    T_bc = robot.frame_pose(robot.camera_frame, robot.home)
+    T_bo = pose_from_xyz_rpy((0.35, 0.0, -0.35, 0.0, 0.0, 1.57))  # in the camera's view
+    source = PerceptionEstimates(SimulatedPerception(db.mesh(), seed=0, initial_pose=invert(T_bc) @ T_bo),
+                                 rate=30.0, latency=0.05)  # fmt: skip
+    got = []
+    for k in range(5):
+        t = k / 30.0
+        got += [(t, stamp, T) for stamp, T in source.poll(t, 1 / 30.0, T_bo, T_bc)]
+    assert source.frames == 5 and source.found == 5
+    assert [round(stamp * 30) for _, stamp, _ in got] == [0, 1, 2]  # 0.05 s late: frames 0-2 by t = 4/30
+    for t, stamp, T in got:
+        assert t - stamp >= 0.05 - 1e-9
+        assert np.linalg.norm(T[:3, 3] - T_bo[:3, 3]) < 0.005

@@ -86,6 +86,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"success {result.success_rate:.0%} ({sum(e.success for e in result.episodes)}/{len(result.episodes)}), "
           f"switches {result.switches}, limit violations {result.limit_violations}, "
           f"safe-volume intrusions {result.intrusions}, min clearance {result.min_clearance:.3f} m")  # fmt: skip
+    if not any(e.estimates for e in result.episodes):
+        print("note: no object estimate arrived in any episode"
+              + (" (the object is outside the camera's field of view at this pose)" if args.perception else ""))
     for path in (args.record, args.plot):
         if path:
             print(f"wrote {path}")
