@@ -36,9 +36,9 @@ class EkfConfig:
         gate: chi-square threshold (6 DoF) of the innovation; ``None`` accepts every measurement.
     """
 
-    acceleration_noise: float = 0.3
+    acceleration_noise: float = 1.0
     angular_acceleration_noise: float = 1.0
-    position_noise: float = 0.003
+    position_noise: float = 0.002
     rotation_noise: float = 0.02
     initial_velocity_std: float = 0.3
     initial_angular_velocity_std: float = 1.0

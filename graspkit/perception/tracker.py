@@ -67,7 +67,7 @@ class TrackerConfig:
     max_rmse: float = 0.006
     lost_after: int = 5
     hypotheses: int = 24
-    truncated_noise_scale: float = 3.0
+    truncated_noise_scale: float = 1.0
     icp_covariance_scale: float = 5.0
     max_icp_position_std: float = 0.002
 
