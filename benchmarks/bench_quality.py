@@ -92,6 +92,28 @@ def per_grasp_times(W: np.ndarray, repeat: int = 10, rounds: int = 3) -> np.ndar
     return times
 
 
+def per_grasp_times_distinct(W: np.ndarray, rounds: int = 3) -> np.ndarray:
+    """Kernel time of each grasp [s] called once between *other* grasps (branch predictors and
+    caches not trained on it), minus the call overhead measured on an empty grasp."""
+    ws = hull._cached_workspace((2048, 16384))
+    out = np.zeros((1, 4))
+    T = np.zeros((1, 6))
+    zero = np.zeros((1,) + W.shape[1:])
+    base = []
+    for _ in range(200):
+        t = time.perf_counter()
+        hull._solve_batch(zero, 1, True, False, T, False, out, ws)
+        base.append(time.perf_counter() - t)
+    overhead = float(np.median(base))
+    times = np.full(len(W), np.inf)
+    for _ in range(rounds):
+        for i in range(len(W)):
+            t = time.perf_counter()
+            hull._solve_batch(W[i : i + 1], 1, True, False, T, False, out, ws)
+            times[i] = min(times[i], time.perf_counter() - t - overhead)
+    return times
+
+
 def jit_cost() -> tuple[float, float]:
     """Seconds to first result with an empty numba cache, and with the cache warm."""
     code = (
@@ -130,6 +152,7 @@ def main() -> None:
         p, n = dual(fn, rng, 600)
         W = wrench_basis(p, n, np.zeros(3), rho, cfg)
         t = per_grasp_times(W)
+        td = per_grasp_times_distinct(W)
         tq = []
         for w in W[:n_q]:
             s = time.perf_counter()
@@ -137,10 +160,12 @@ def main() -> None:
             tq.append(time.perf_counter() - s)
         med, p90, qmed = np.median(t), np.percentile(t, 90), np.median(tq)
         fc = hull.solve(W, eps=True).eps > 0
+        dmed, dp90 = np.median(td), np.percentile(td, 90)
         print(f"dual {name:9s} (32 wrenches, {fc.mean():.0%} force closure): compiled ε median "
-              f"{med * 1e6:6.1f} µs, p90 {p90 * 1e6:6.1f} µs | Qhull per grasp median "
-              f"{qmed * 1e3:5.2f} ms | ratio {qmed / med:5.0f}x (paper 5.1 ms: "
-              f"{5.1e-3 / med:4.0f}x)")  # fmt: skip
+              f"{med * 1e6:6.1f} µs, p90 {p90 * 1e6:6.1f} µs (same grasp repeated); "
+              f"{dmed * 1e6:6.1f} / {dp90 * 1e6:6.1f} µs (grasps in turn) | Qhull per grasp "
+              f"median {qmed * 1e3:5.2f} ms | ratio {qmed / dmed:5.0f}x (paper 5.1 ms: "
+              f"{5.1e-3 / dmed:4.0f}x)")  # fmt: skip
 
     # ranking N dual candidates including wrench construction
     for name, fn, rho in (("ellipsoid", ellipsoid_pairs, 0.07), ("box", box_pairs, 0.1)):
