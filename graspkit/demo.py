@@ -209,6 +209,7 @@ class DemoResult:
 
     result: SimulationResult
     plan: GraspPlan
+    db: GraspDatabase
     plot: Path | None
     record: Path | None
     seconds: dict[str, float]
@@ -263,7 +264,7 @@ def run_demo(
     shown = next((e for e in result.episodes if e.switches), result.episodes[0])
     plot = plot_joints(out / "joints.png", robot, shown, title=f"{object_name}: joints of episode seed {shown.seed}")
     record = save_record(out / "episodes.npz", robot, result.episodes, object_name=object_name)
-    return DemoResult(result=result, plan=plan, plot=plot, record=record, seconds=seconds)
+    return DemoResult(result=result, plan=plan, db=db, plot=plot, record=record, seconds=seconds)
 
 
 __all__ = [

@@ -21,8 +21,31 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     p.add_argument("--robot", default="aerial_dual_arm_4dof", help="robot name")
     p.add_argument("--object", default="crawler", help="bundled object")
+    p.add_argument("--no-html", action="store_true", help="skip the meshcat replay page (replay.html)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
+
+
+def _write_html(out_dir: Any, robot_name: str, result: Any, db: Any) -> Any:
+    """A self-contained meshcat page replaying the plotted episode (graspkit.viz)."""
+    from pathlib import Path
+
+    from graspkit.robot import load_robot
+    from graspkit.viz import Scene
+    from graspkit.viz.replay import animate, recording_from_trace
+
+    shown = next((e for e in result.episodes if e.switches), result.episodes[0])
+    robot = load_robot(robot_name)
+    recording = recording_from_trace(shown.trace, robot_name=robot.name, episode=0)
+    scene = Scene()
+    try:
+        scene.add_robot(robot, robot.home, recording.T_world_body[0])
+        mesh = db.mesh()
+        scene.add_object(mesh, recording.T_world_object[0])
+        animate(scene, recording, estimate_mesh=mesh)
+        return scene.save_html(Path(out_dir) / "replay.html", title=f"graspkit demo: seed {shown.seed}")
+    finally:
+        scene.close()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,9 +54,11 @@ def run(args: argparse.Namespace) -> int:
 
     out = run_demo(args.out, robot_name=args.robot, object_name=args.object, episodes=args.episodes, seed=args.seed)
     result, plan = out.result, out.plan
+    html = None if args.no_html else _write_html(args.out, args.robot, result, out.db)
     if args.json:
         d = result.to_dict()
-        d.update(plot=str(out.plot), record=str(out.record), seconds=out.seconds, grasps=len(plan.grasps))
+        d.update(plot=str(out.plot), record=str(out.record), html=None if html is None else str(html),
+                 seconds=out.seconds, grasps=len(plan.grasps))
         print(json.dumps(d))
         return 0
     best = plan.best
@@ -45,5 +70,6 @@ def run(args: argparse.Namespace) -> int:
               f"min clearance {e.min_clearance:.3f} m, max joint speed {e.max_joint_speed:.2f} rad/s")  # fmt: skip
     print(f"success {result.success_rate:.0%}, switches {result.switches}, limit violations "
           f"{result.limit_violations}, safe-volume intrusions {result.intrusions}")  # fmt: skip
-    print(f"wrote {out.plot} and {out.record}  ({sum(out.seconds.values()):.1f} s)")
+    wrote = ", ".join(str(p) for p in (out.plot, out.record, html) if p is not None)
+    print(f"wrote {wrote}  ({sum(out.seconds.values()):.1f} s)")
     return 0
