@@ -385,3 +385,23 @@ def test_an_initial_pose_lets_the_tracker_lock_onto_a_view_cut_off_by_the_image_
     primed = Tracker(model, CAMERA, detector, initial_pose=guess).update(frame.rgb, frame.depth, 0.0)
     assert not blind.found  # a cut-off view is never acquired blind (it is ambiguous)
     assert primed.found and np.linalg.norm(primed.T_camera_object[:3, 3] - T[:3, 3]) < 0.003
+
+
+def test_view_score_tells_the_crawler_from_itself_turned_by_180_degrees() -> None:
+    from graspkit.mesh import load_mesh
+    from graspkit.perception.icp import ObjectModel, icp
+    from graspkit.perception.tracker import view_score
+
+    frame, T = _crawler_frame(DepthNoise())
+    mesh = load_mesh("crawler").trimesh
+    model = ObjectModel.from_mesh(mesh, OBJECT_COLOUR)
+    c = mesh.bounds.mean(axis=0)
+    turn = make_transform(None, c) @ make_transform(rpy_to_matrix([0.0, 0.0, np.pi])) @ make_transform(None, -c)
+    rows, cols = np.nonzero(frame.labels == 0)
+    box = Box(int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1, 1.0)
+    cloud = crop_cloud(frame.rgb, frame.depth, box, CAMERA)
+    right = icp(model, cloud, T)
+    turned = icp(model, cloud, T @ turn)  # the ICP fits the turned crawler nearly as well ...
+    assert turned.fitness > 0.9 * right.fitness
+    # ... but its sensor head then sits where the camera sees the pipe behind it
+    assert view_score(model, right.T_camera_object, frame.depth, CAMERA) > view_score(model, turned.T_camera_object, frame.depth, CAMERA) + 0.05

@@ -42,6 +42,7 @@ class TrackerConfig:
         max_rmse: largest ICP residual RMS to accept a measurement [m].
         lost_after: consecutive frames without an accepted measurement before "lost".
         hypotheses: orientation hypotheses tried at re-acquisition (besides the last known one).
+        min_view_score: smallest :func:`view_score` of an acquired pose (blind acquisition only).
         truncated_noise_scale: factor on the measurement std when the detection box touches the
             image border (a cut-off view constrains the pose less well).
         icp_covariance_scale: the ICP's own covariance, times this factor squared, is added to
@@ -67,6 +68,7 @@ class TrackerConfig:
     max_rmse: float = 0.006
     lost_after: int = 5
     hypotheses: int = 24
+    min_view_score: float = 0.3
     truncated_noise_scale: float = 1.0
     icp_covariance_scale: float = 5.0
     max_icp_position_std: float = 0.002
@@ -269,7 +271,7 @@ class Tracker:
             # prefer the hypothesis closest to the last known orientation (lowest k) on a near-tie
             if score > best_score + 0.02 or (score > best_score - 0.02 and k < best_rank):
                 best, best_score, best_rank = fine, score, k
-        return best
+        return best if best_score >= self.config.min_view_score else None
 
     def _hypotheses(self) -> list[FloatArray]:
         first = [] if self._hint is None else [self._hint[:3, :3]]
