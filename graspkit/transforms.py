@@ -105,11 +105,12 @@ def log_so3(R: ArrayLike) -> FloatArray:
     with np.errstate(divide="ignore", invalid="ignore"):
         factor = np.where(small, 0.5 + angle**2 / 12.0, angle / (2.0 * np.where(small, 1.0, sin)))
     out = w * factor[..., None]
-    near_pi = angle > np.pi - 1e-4
+    near_pi = angle > np.pi - 1e-3
     if np.any(near_pi):
-        # axis from the symmetric part: R + I = 2 k kᵀ at θ = π
+        # axis from the symmetric part, exact for any θ: (R + Rᵀ)/2 = cos θ I + (1 − cos θ) k kᵀ
         Rp = R[near_pi]
-        B = (Rp + np.eye(3)) * 0.5
+        c = cos[near_pi][:, None, None]
+        B = ((Rp + np.swapaxes(Rp, -1, -2)) * 0.5 - c * np.eye(3)) / (1.0 - c)
         diag = np.clip(np.diagonal(B, axis1=-2, axis2=-1), 0.0, None)
         i = np.argmax(diag, axis=-1)
         col = np.take_along_axis(B, i[:, None, None].repeat(3, axis=1), axis=2)[..., 0]

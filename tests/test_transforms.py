@@ -77,3 +77,13 @@ def test_pose_from_xyz_rpy_places_points() -> None:
     np.testing.assert_allclose(transform_points(T, [1.0, 0.0, 0.0]), [1.0, 3.0, 3.0], atol=1e-12)
     with pytest.raises(ConfigError, match="X Y Z ROLL PITCH YAW"):
         pose_from_xyz_rpy([1.0, 2.0])
+
+
+def test_log_so3_recovers_the_rotation_vector_close_to_pi() -> None:
+    """Angles π − 10⁻⁹ … π − 10⁻¹: the axis–angle formula loses precision there (sin θ → 0)."""
+    rng = np.random.default_rng(5)
+    for gap in np.logspace(-9, -1, 40):
+        k = rng.normal(size=3)
+        k /= np.linalg.norm(k)
+        w = log_so3(axis_angle_to_matrix(k, np.pi - gap))
+        np.testing.assert_allclose(w, k * (np.pi - gap), atol=1e-7)
