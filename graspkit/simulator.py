@@ -124,7 +124,9 @@ class SimConfig:
         servo: servo settings (its ``dt`` is the loop period; the default leads the target by
             the arm lag plus a tick, 0.08 s).
         filter: pose filter of the estimates (None: the servo gets the raw latest estimate
-            and no velocity).
+            and no velocity). The default white-acceleration density (0.01 m/s²/√Hz) suits a
+            still or steadily moving object in the world frame: it averages ~20 estimates, and a
+            5 mm-noise estimate stream filters to ~3 mm (0.05: ~4 mm, max 10 mm).
         odometry: the UAV knows its own pose (its flight controller's state estimate; the
             paper's indoor flights used motion capture): estimates are fused in the world frame,
             where the object is still or slow, and brought back to the body frame with the
@@ -142,7 +144,7 @@ class SimConfig:
 
     duration: float = 6.0
     servo: ServoConfig = field(default_factory=lambda: ServoConfig(lead_time=0.08))
-    filter: EkfConfig | None = field(default_factory=lambda: EkfConfig(acceleration_noise=0.05, position_noise=0.005))
+    filter: EkfConfig | None = field(default_factory=lambda: EkfConfig(acceleration_noise=0.01, position_noise=0.005))
     odometry: bool = True
     check_period: float = 0.1
     contact_tolerance: float = 0.01
