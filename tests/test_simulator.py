@@ -216,3 +216,28 @@ def test_perception_estimates_render_track_and_arrive_after_the_latency():
     for t, stamp, T in got:
         assert t - stamp >= 0.05 - 1e-9
         assert np.linalg.norm(T[:3, 3] - T_bo[:3, 3]) < 0.005
+
+
+def test_simulate_command_prints_the_issue_json_keys(capsys, tmp_path):
+    import json
+
+    from graspkit.cli import main
+
+    rec, png = tmp_path / "r.npz", tmp_path / "p.png"
+    code = main(["simulate", "--episodes", "1", "--duration", "3", "--seed", "2", "--json",
+                 "--record", str(rec), "--plot", str(png)])  # fmt: skip
+    assert code == 0
+    d = json.loads(capsys.readouterr().out)
+    assert {"episodes", "success_rate", "switches", "limit_violations", "min_clearance"} <= set(d)
+    assert len(d["episodes"]) == 1 and d["episodes"][0]["seed"] == 2
+    assert rec.exists() and png.exists()
+
+
+def test_demo_command_writes_the_plot_record_and_replay(capsys, tmp_path):
+    from graspkit.cli import main
+
+    assert main(["demo", "--out", str(tmp_path), "--episodes", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "success" in out and "planned" in out
+    for name in ("joints.png", "episodes.npz", "replay.html"):
+        assert (tmp_path / name).stat().st_size > 1000
