@@ -131,3 +131,21 @@ def test_precompute_rejects_an_unknown_gripper_before_any_work(tmp_path: Path, c
     assert main(["precompute", "box", "--gripper", "claw", "--out", str(tmp_path)]) == 2
     assert "no gripper named 'claw'" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_precompute_takes_a_gripper_file_and_a_scale(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from graspkit.gripper import load_gripper
+    from graspkit.mesh import load_mesh
+
+    spec = dict(load_gripper("parallel").to_dict(), name="wide", max_aperture=0.2, palm_span=0.25)
+    (tmp_path / "wide.json").write_text(json.dumps(spec))
+    mm = tmp_path / "box_mm.stl"
+    mesh = load_mesh("box").trimesh.copy()
+    mesh.apply_scale(1000.0)
+    mesh.export(mm)
+    code = main(["precompute", str(mm), "--scale", "0.001", "--gripper", str(tmp_path / "wide.json"),
+                 "--resolution", "0.02", "--out", str(tmp_path), "--json"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    db = GraspDatabase.load(tmp_path / "box_mm.gkdb")
+    assert db.meta["gripper"]["name"] == "wide" and db.meta["gripper"]["max_aperture"] == 0.2
+    assert db.mesh_sha256 == load_mesh(mm, scale=0.001).sha256
