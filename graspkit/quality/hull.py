@@ -15,8 +15,8 @@ For each grasp (``M`` wrenches in 6-D) the compiled kernel
 The same machinery certifies every facet (the full hull, for the volume) or the facets hit by
 the rays of a task wrench set (the task metric). ``norm="linf"`` uses the support function of the
 Minkowski sum ``⊕_i conv({0} ∪ W_i)`` instead of building its ``(P + 1)^k`` points. Any detected
-inconsistency (a facet plane on the wrong side of the interior point, an unmatched horizon ridge,
-an exhausted workspace) sends that grasp to scipy's Qhull (:mod:`graspkit.quality.qhull`).
+inconsistency (a facet plane on the wrong side of the interior point, a ridge walk that does not
+close, an exhausted workspace) sends that grasp to scipy's Qhull (:mod:`graspkit.quality.qhull`).
 """
 
 from __future__ import annotations
@@ -41,8 +41,9 @@ FW_ITERATIONS = 24
 OK, FLAT, FAILED = 0, 1, 2
 
 _jit = numba.njit(cache=True, nogil=True)
-# small helpers are inlined at numba-IR level: a call boundary makes numba reference-count every
-# array argument, and those atomic increments dominated the run time before
+# small helpers are inlined at numba-IR level. Numba reference-counts the array arguments of a call
+# with atomic operations; in _expand's per-facet loop that once took a third of the run time, even
+# with inlining, so the hottest helpers are written out by hand there.
 _inline = numba.njit(cache=True, nogil=True, inline="always")
 
 
@@ -74,7 +75,7 @@ class _Work(NamedTuple):
     IW: np.ndarray  # (cap_f, 8) int scratch: visible list, horizon triples, new facets
     HOR: np.ndarray  # (cap_f, 6) new facet built on each horizon ridge (visible facet, slot)
     # int64 scalars: 0 vertices, 1 facet high-water, 2 free slots, 3 heap size, 4 stamp,
-    # then statistics: 5 expansions, 6 facets created, 7 planes recomputed by QR
+    # 5 expansions, 6 facets created, 7 planes recomputed by QR (statistics), 8 vertex stamp
     STATE: np.ndarray
     C0: np.ndarray  # (7,) interior point and its inradius
     SD: np.ndarray  # (6, 5) scratch of the plane computation
