@@ -71,6 +71,9 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"{args.contacts}[{i}]", f"bad numbers: {exc}") from exc
         arrays.append((pts, nrm, ctr, rho, mass))
     results: list[dict[str, Any]] = [{} for _ in grasps]
+    # compile (or load from numba's cache) outside the timed part: "seconds" is scoring only
+    warm = np.array([[[0.05, 0, 0], [-0.05, 0, 0], [0, 0.05, 0], [0, -0.05, 0]]])
+    evaluate_grasps(warm, -warm / 0.05, np.zeros(3), 0.05, config, mass=1.0)
     start = time.perf_counter()
     # grasps sharing a contact count and an object are scored in one batch
     groups: dict[tuple[Any, ...], list[int]] = {}
