@@ -192,3 +192,16 @@ def test_servo_config_rejects_bad_settings():
         ServoConfig(velocity_scale=1.5)
     with pytest.raises(ConfigError, match="GraspTarget"):
         GraspTarget(key=(), arms=("left",), T_object_tcp=np.eye(4)[None].repeat(2, 0), width=[0.1])
+
+
+@pytest.mark.parametrize("phase", [Phase.APPROACH, Phase.CLOSE_IN, Phase.CLOSE, Phase.HOLD, Phase.HOME])
+def test_e_stop_in_any_phase_freezes_the_arms_on_that_tick(robot, phase):
+    config = ServoConfig()
+    home = phase is Phase.HOME
+    states, _, qs = _run(robot, _target(robot), config, 120 if not home else 20, home=home)
+    k = next(i for i, s in enumerate(states) if s.phase is phase)
+    state = states[k].sensed(qs[k + 1])
+    cmd, state = servo_step(robot, state, _target(robot), T_BODY_OBJECT, config, stop=True)
+    assert state.phase is Phase.STOP
+    np.testing.assert_array_equal(cmd.q_cmd, qs[k + 1])
+    np.testing.assert_allclose(ArmLag().step(qs[k + 1], cmd.q_cmd, config.dt), qs[k + 1], atol=1e-15)

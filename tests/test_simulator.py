@@ -109,15 +109,16 @@ def test_the_fallback_switches_when_the_first_grasp_becomes_unreachable_and_the_
     assert result.limit_violations == 0 and result.intrusions == 0
 
 
-def test_e_stop_stops_the_arms_within_one_tick_and_sets_the_uav_to_hover():
+@pytest.mark.parametrize("stop_at", [0.3, 0.8, 1.3])  # pre-catch move, approach, close-in
+def test_e_stop_stops_the_arms_within_one_tick_and_sets_the_uav_to_hover(stop_at):
     robot, db, scenes, plan = _setup()
     obj = ObjectMotion.static(ScenarioConfig().T_body_object)
     episode = _episode(robot, plan, obj=obj, duration=2.0)
-    config = SimConfig(duration=2.0, stop_at=0.8, record=True)
+    config = SimConfig(duration=2.0, stop_at=stop_at, record=True)
     result = run_episode(robot, db, episode, GraspTarget.from_plan(plan), config, scene=scenes[0], grasp_scene=scenes[1])
     tr = result.trace
     k = int(np.flatnonzero(tr["phase"] == Phase.STOP.value)[0])
-    assert tr["time"][k] == pytest.approx(0.8, abs=config.servo.dt)
+    assert tr["time"][k] == pytest.approx(stop_at, abs=config.servo.dt)
     # before the stop the arms were moving; from the stop tick on the command is the measured
     # joints, so the lagging arms do not move at all
     assert np.abs(tr["q"][k] - tr["q"][k - 3]).max() > 1e-3
