@@ -89,9 +89,9 @@ def test_fingers_open_symmetrically_about_the_tcp_along_the_closing_axis() -> No
     np.testing.assert_allclose(b, [0.0, 0.05, 0.0], atol=1e-12)
 
 
-def test_camera_optical_frame_looks_forward_and_down_with_x_right() -> None:
+def test_camera_optical_frame_looks_straight_down_with_x_right() -> None:
     robot = load_robot("aerial_dual_arm_4dof")
     T = robot.frame_pose("camera_color_optical_frame", robot.home)
     z, x = T[:3, 2], T[:3, 0]
-    assert z[0] > 0.3 and z[2] < -0.7  # 60 deg below the horizon, forward
+    np.testing.assert_allclose(z, [0.0, 0.0, -1.0], atol=1e-12)  # optical axis down
     np.testing.assert_allclose(x, [0.0, -1.0, 0.0], atol=1e-12)  # image x = body right
