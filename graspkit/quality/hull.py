@@ -73,7 +73,6 @@ class _Work(NamedTuple):
     HK: np.ndarray  # (cap_h,) heap keys
     HV: np.ndarray  # (cap_h,) heap facet ids
     IW: np.ndarray  # (cap_f, 8) int scratch: visible list, horizon triples, new facets
-    HOR: np.ndarray  # (cap_f, 6) new facet built on each horizon ridge (visible facet, slot)
     # int64 scalars: 0 vertices, 1 facet high-water, 2 free slots, 3 heap size, 4 stamp,
     # 5 expansions, 6 facets created, 7 planes recomputed by QR (statistics), 8 vertex stamp
     STATE: np.ndarray
@@ -81,7 +80,8 @@ class _Work(NamedTuple):
     SD: np.ndarray  # (6, 5) scratch of the plane computation
     SV: np.ndarray  # (5, 6) Householder vectors
     SY: np.ndarray  # (6,) normal
-    VMARK: np.ndarray  # (cap_v,) vertex stamps (membership of the 3-face turned around)
+    VKEY: np.ndarray  # (cap_v,) fixed random 64-bit code of each vertex id
+    HASH: np.ndarray  # (cap_hash, 3) key, stamp, facet·8 + slot of the new-facet matching
 
 
 def _workspace(cap_v: int = 2048, cap_f: int = 16384) -> _Work:
@@ -99,9 +99,9 @@ def _workspace(cap_v: int = 2048, cap_f: int = 16384) -> _Work:
         HK=np.zeros(cap_h),
         HV=np.zeros(cap_h, np.int64),
         IW=np.zeros((cap_f, 8), np.int64),
-        HOR=np.zeros((cap_f, 6), np.int64),
         STATE=np.zeros(16, np.int64),
-        VMARK=np.zeros(cap_v, np.int64),
+        VKEY=np.random.default_rng(20250101).integers(-(2**63), 2**63 - 1, cap_v, dtype=np.int64),
+        HASH=np.zeros((8192, 3), np.int64),
         C0=np.zeros(7),
         SD=np.zeros((6, 5)),
         SV=np.zeros((5, 6)),
@@ -393,8 +393,8 @@ def _init_simplex(
 
 @_jit
 def _expand(
-    f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY,
-    VMARK, scale,
+    f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY,
+    VKEY, HASH, scale,
 ):  # type: ignore[no-untyped-def]
     """Add point ``q`` (beyond facet ``f``): delete visible facets, cone the horizon to ``q``."""
     vq = ST[0]
@@ -459,7 +459,6 @@ def _expand(
             ST[1] += 1
         FLAG[nf] = 1
         IW[e, 4] = nf
-        HOR[g, s] = nf
         for x in range(6):
             FV[nf, x] = FV[g, x]
             FNB[nf, x] = -1
@@ -516,55 +515,44 @@ def _expand(
             dh += FN[nf, r] * VX[vh, r]
         if dg > conv_tol or dh > conv_tol:
             return FAILED
-    # link the new facets to each other: the neighbour of new facet (g, s) across the face
-    # without vertex r_u is found by turning around the 3-face S = ridge − r_u through the visible
-    # facets until the other horizon ridge containing S (the facets around S form a cycle)
+    # link the new facets to each other: two new facets are neighbours across a face that
+    # holds q and 4 vertices of their ridges, so each such 3-face S is met exactly twice. A face
+    # is keyed by the XOR of fixed random 64-bit codes of its vertices (order-free, no sorting)
+    # in an open-addressing table whose entries are valid for this expansion's stamp only.
+    mask = HASH.shape[0] - 1
+    if 10 * nhor > HASH.shape[0]:
+        return FAILED
     for e in range(nhor):
-        g = IW[e, 1]
         s = IW[e, 2]
         nf = IW[e, 4]
+        ridge = 0
+        for y in range(6):
+            if y != s:
+                ridge ^= VKEY[FV[nf, y]]
         for u in range(6):
-            if u == s or FNB[nf, u] >= 0:
+            if u == s:
                 continue
-            ST[8] += 1
-            vstamp = ST[8]
-            for y in range(6):
-                if y != s and y != u:
-                    VMARK[FV[g, y]] = vstamp  # the 4 vertices of S
-            cur = g
-            slot = u
-            w = FV[g, s]
-            found = False
-            for _ in range(256):
-                nxt = FNB[cur, slot]
-                if MARK[nxt] != stamp:
-                    nf2 = HOR[cur, slot]
-                    sw = -1
-                    for x in range(6):
-                        if FV[cur, x] == w:
-                            sw = x
-                    if sw < 0 or FNB[nf2, sw] >= 0 and FNB[nf2, sw] != nf:
-                        return FAILED
-                    FNB[nf, u] = nf2
-                    FNB[nf2, sw] = nf
-                    found = True
+            key = ridge ^ VKEY[FV[nf, u]]
+            i = key & mask
+            while True:
+                if HASH[i, 1] != stamp:  # free slot: first of the two facets at S
+                    HASH[i, 0] = key
+                    HASH[i, 1] = stamp
+                    HASH[i, 2] = nf * 8 + u
                     break
-                sw = -1
-                z = -1
-                for x in range(6):
-                    v = FV[nxt, x]
-                    if v == w:
-                        sw = x
-                        continue
-                    if VMARK[v] != vstamp:
-                        z = v
-                if sw < 0 or z < 0:
-                    return FAILED
-                cur = nxt
-                slot = sw
-                w = z
-            if not found:
-                return FAILED
+                if HASH[i, 0] == key and HASH[i, 2] >= 0:
+                    other = HASH[i, 2]
+                    nf2 = other >> 3
+                    FNB[nf, u] = nf2
+                    FNB[nf2, other & 7] = nf
+                    HASH[i, 2] = -1
+                    break
+                i = (i + 1) & mask
+    for e in range(nhor):
+        nf = IW[e, 4]
+        for x in range(6):
+            if FNB[nf, x] < 0:
+                return FAILED  # a 3-face met once: the horizon is not a closed ridge cycle
     for e in range(nvis):
         g = IW[e, 0]
         FLAG[g] = 0
@@ -635,7 +623,7 @@ def _fw_separates(W, scale):  # type: ignore[no-untyped-def]
 
 @_jit
 def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY, VMARK = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
     while ST[3] > 0:
@@ -648,8 +636,8 @@ def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
         if h - FO[f] <= tol:
             FLAG[f] |= 2
             return OK, FO[f]
-        st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR,
-                     ST, C0, SD, SV, SY, VMARK, scale)  # fmt: skip
+        st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
+                     ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
         if st != OK:
             return st, 0.0
     return FAILED, 0.0
@@ -657,7 +645,7 @@ def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
 
 @_jit
 def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY, VMARK = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
     # facets certified or popped earlier are not in the heap any more: push every live one
@@ -673,8 +661,8 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
         if h - FO[f] <= tol:
             FLAG[f] |= 2
             continue
-        st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR,
-                     ST, C0, SD, SV, SY, VMARK, scale)  # fmt: skip
+        st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
+                     ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
         if st != OK:
             return st, 0.0
     vol = 0.0
@@ -739,7 +727,7 @@ def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
     vertices ``n / o``; with the origin strictly inside (``walk``) a hill climb over facet
     adjacency finds it like the simplex method, else every live facet is scanned.
     """
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY, VMARK = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
     kmin = np.inf
@@ -780,8 +768,8 @@ def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
             if h - FO[bf] <= tol:
                 FLAG[bf] |= 2
                 break
-            st = _expand(bf, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR,
-                         ST, C0, SD, SV, SY, VMARK, scale)  # fmt: skip
+            st = _expand(bf, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
+                         ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
             if st != OK:
                 return st, 0.0
             cur = IW[0, 4]  # a new facet, next to where the ray left the old polytope
@@ -806,7 +794,7 @@ def _solve_batch(
     W, groups, want_eps, want_vol, task, want_task, out, ws_all
 ):  # type: ignore[no-untyped-def]
     """Fill ``out (N, 4)`` with ε, volume, task scale and a fallback flag for every grasp."""
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, HOR, ST, C0, SD, SV, SY, VMARK = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
     N, M = W.shape[0], W.shape[1]
     Pz = np.zeros((M + 1, 6))
     if groups > 1:
