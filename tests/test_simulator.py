@@ -205,7 +205,7 @@ def test_perception_estimates_render_track_and_arrive_after_the_latency():
 
     robot, db, _, _ = _setup()
     T_bc = robot.frame_pose(robot.camera_frame, robot.home)
-    T_bo = pose_from_xyz_rpy((0.35, 0.0, -0.35, 0.0, 0.0, 1.57))  # in the camera's view
+    T_bo = pose_from_xyz_rpy((0.184, 0.0, -0.493, 0.0, 0.0, 1.57))  # 0.35 m below the camera
     source = PerceptionEstimates(SimulatedPerception(db.mesh(), seed=0, initial_pose=invert(T_bc) @ T_bo),
                                  rate=30.0, latency=0.05)  # fmt: skip
     got = []
