@@ -13,8 +13,11 @@ convex hull) and sorts every active pair into a group:
 
 Pairs of adjacent links, SRDF exclusions and pairs already touching at the home configuration
 are filtered (the robot module does it, and the scene repeats the home test after convexifying).
-A bounding-sphere test over all pairs, one numpy expression, is the broad phase: only pairs whose
-spheres come closer than the query distance reach coal.
+The broad phase is one compiled pass per configuration (its own tree FK of the joint placements,
+the geometries' oriented boxes, then a bounding-sphere and a separating-axis box test per pair):
+only pairs whose bounding volumes come closer than the query distance reach coal, and Pinocchio's
+geometry placements are updated only when some do. :meth:`CollisionScene.in_collision_batch`
+runs that pass for all configurations in one call.
 
 Frames: everything is in the robot's ``body`` frame; the object is placed by ``T_body_object``.
 """
@@ -38,6 +41,9 @@ from graspkit.errors import CollisionModelError, ConfigError
 from graspkit.typed import BoolArray, FloatArray, IntArray
 
 GROUPS = ("arms", "airframe", "object")
+_EYE4 = np.eye(4)[None]
+_EYE4.setflags(write=False)
+_NO_H = np.zeros((1, 1, 4, 4))  # placeholder joint placements when the kernel's tree FK runs
 _GJK_TOLERANCE = 1e-9
 #: version of the cached decomposition files (bump when their layout changes)
 DECOMPOSITION_FORMAT = 1
@@ -73,9 +79,8 @@ def _boxes_apart(ca, Ra, ha, cb, Rb, hb, R, AR, t):  # pragma: no cover
 
 
 @njit(cache=True)
-def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, is_static, margin):  # pragma: no cover
-    """Mask of ``pairs`` whose bounding volumes come within ``margin`` (see ``_near``)."""
-    out = np.zeros(len(pairs), dtype=np.bool_)
+def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, margin, out):  # pragma: no cover
+    """Writes to ``out`` which of ``pairs`` have bounding volumes within ``margin`` (see ``_near``)."""
     grown = np.empty(3)
     R = np.empty((3, 3))
     AR = np.empty((3, 3))
@@ -87,13 +92,83 @@ def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, is_static, marg
         d1 = centres[a, 1] - centres[b, 1]
         d2 = centres[a, 2] - centres[b, 2]
         if math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a] - radius[b] > margin:
+            out[n] = False
             continue
         # box a grown by the margin contains every point within margin of a: if it misses
         # box b, the pair is farther apart than margin
         for c in range(3):
             grown[c] = half[a, c] + margin
         out[n] = not _boxes_apart(centres[a], rotations[a], grown, centres[b], rotations[b], half[b], R, AR, t)
-    return out
+
+
+@njit(cache=True)
+def _tree_fk(q, parent, qi, rev, A, B, C, p0, axis, H):  # pragma: no cover
+    """World placements ``H (J, 4, 4)`` of every joint of a tree of one-coordinate joints.
+
+    Joint j moves by ``A + sin θ B + (1 − cos θ) C`` (revolute, the Rodrigues form of its
+    placement times the rotation about its axis) or by ``θ·(A axis)`` (prismatic) from its
+    placement ``(A, p0)`` in its parent's frame, as Pinocchio's ``oMi = oMi[parent] · liMi``.
+    """
+    for r in range(4):
+        for c in range(4):
+            H[0, r, c] = 1.0 if r == c else 0.0
+    for j in range(1, parent.shape[0]):
+        pr = parent[j]
+        th = q[qi[j]]
+        if rev[j]:
+            s = math.sin(th)
+            c1 = 1.0 - math.cos(th)
+            l0 = p0[j, 0]
+            l1 = p0[j, 1]
+            l2 = p0[j, 2]
+            for r in range(3):
+                for c in range(3):
+                    H[j, r, c] = (H[pr, r, 0] * (A[j, 0, c] + s * B[j, 0, c] + c1 * C[j, 0, c])
+                                  + H[pr, r, 1] * (A[j, 1, c] + s * B[j, 1, c] + c1 * C[j, 1, c])
+                                  + H[pr, r, 2] * (A[j, 2, c] + s * B[j, 2, c] + c1 * C[j, 2, c]))
+        else:
+            l0 = p0[j, 0] + th * (A[j, 0, 0] * axis[j, 0] + A[j, 0, 1] * axis[j, 1] + A[j, 0, 2] * axis[j, 2])
+            l1 = p0[j, 1] + th * (A[j, 1, 0] * axis[j, 0] + A[j, 1, 1] * axis[j, 1] + A[j, 1, 2] * axis[j, 2])
+            l2 = p0[j, 2] + th * (A[j, 2, 0] * axis[j, 0] + A[j, 2, 1] * axis[j, 1] + A[j, 2, 2] * axis[j, 2])
+            for r in range(3):
+                for c in range(3):
+                    H[j, r, c] = H[pr, r, 0] * A[j, 0, c] + H[pr, r, 1] * A[j, 1, c] + H[pr, r, 2] * A[j, 2, c]
+        for r in range(3):
+            H[j, r, 3] = H[pr, r, 0] * l0 + H[pr, r, 1] * l1 + H[pr, r, 2] * l2 + H[pr, r, 3]
+            H[j, 3, r] = 0.0
+        H[j, 3, 3] = 1.0
+
+
+@njit(cache=True)
+def _world_boxes(H, T, gjoint, is_object, centre, box_R, centres, rotations):  # pragma: no cover
+    """Box centres ``(G, 3)`` and rotations ``(G, 3, 3)`` in the body frame: each geometry's
+    local box carried by its joint's placement (object pieces by ``T``)."""
+    for g in range(gjoint.shape[0]):
+        M = T if is_object[g] else H[gjoint[g]]
+        for r in range(3):
+            centres[g, r] = M[r, 0] * centre[g, 0] + M[r, 1] * centre[g, 1] + M[r, 2] * centre[g, 2] + M[r, 3]
+            for c in range(3):
+                rotations[g, r, c] = M[r, 0] * box_R[g, 0, c] + M[r, 1] * box_R[g, 1, c] + M[r, 2] * box_R[g, 2, c]
+
+
+@njit(cache=True)
+def _broad_batch(Q, T, tree_ok, H_given, parent, qi, rev, A, B, C, p0, axis, gjoint, is_object, centre, box_R,
+                 pairs, pa, pb, radius, half, margin, near):  # pragma: no cover
+    """Broad phase of configurations ``Q (N, nq)`` (object poses ``T (N or 1, 4, 4)``): writes
+    ``near (N, P)``, the pairs of ``pairs`` whose bounding volumes come within ``margin``.
+    ``tree_ok`` False: the joint placements come from ``H_given (N, J, 4, 4)`` instead."""
+    G = gjoint.shape[0]
+    H = np.empty((parent.shape[0], 4, 4))
+    centres = np.empty((G, 3))
+    rotations = np.empty((G, 3, 3))
+    for i in range(Q.shape[0]):
+        if tree_ok:
+            _tree_fk(Q[i], parent, qi, rev, A, B, C, p0, axis, H)
+            _world_boxes(H, T[i if T.shape[0] > 1 else 0], gjoint, is_object, centre, box_R, centres, rotations)
+        else:
+            _world_boxes(H_given[i], T[i if T.shape[0] > 1 else 0], gjoint, is_object, centre, box_R, centres,
+                         rotations)
+        _near_pairs(pairs, pa, pb, centres, rotations, radius, half, margin, near[i])
 
 
 # --- results ---------------------------------------------------------------------------------------
@@ -319,6 +394,39 @@ def _convex(points: FloatArray) -> coal.Convex:
     raise CollisionModelError(f"convex hull of a piece with {len(pts)} points failed in coal")
 
 
+def _tree_arrays(model: pin.Model) -> tuple[bool, tuple[np.ndarray, ...]]:
+    """The joint tree as flat arrays for :func:`_tree_fk`, and whether the kernel supports it
+    (every joint one revolute or prismatic coordinate; else the broad phase asks Pinocchio)."""
+    nj = model.njoints
+    parent = np.zeros(nj, dtype=np.int64)
+    qi = np.zeros(nj, dtype=np.int64)
+    rev = np.zeros(nj, dtype=np.bool_)
+    A = np.zeros((nj, 3, 3))
+    B = np.zeros((nj, 3, 3))
+    C = np.zeros((nj, 3, 3))
+    p0 = np.zeros((nj, 3))
+    axis = np.zeros((nj, 3))
+    data = model.createData()
+    pin.forwardKinematics(model, data, pin.neutral(model))
+    ok = True
+    for j in range(1, nj):
+        jm = model.joints[j]
+        if jm.nq != 1 or jm.nv != 1:
+            ok = False
+            continue
+        S = np.asarray(data.joints[j].S).reshape(6, -1)[:, 0]  # [linear; angular], joint frame
+        ang, lin = S[3:], S[:3]
+        rev[j] = np.linalg.norm(ang) > 1e-9
+        u = ang if rev[j] else lin
+        axis[j] = u / np.linalg.norm(u)
+        K = np.array([[0.0, -axis[j, 2], axis[j, 1]], [axis[j, 2], 0.0, -axis[j, 0]], [-axis[j, 1], axis[j, 0], 0.0]])
+        M = model.jointPlacements[j]
+        R0 = np.array(M.rotation)
+        parent[j], qi[j] = model.parents[j], jm.idx_q
+        A[j], B[j], C[j], p0[j] = R0, R0 @ K, R0 @ K @ K, np.array(M.translation)
+    return ok, (parent, qi, rev, A, B, C, p0, axis)
+
+
 # --- scene -------------------------------------------------------------------------------------
 
 
@@ -352,6 +460,7 @@ class CollisionScene:
         self._allow_fingers = bool(allow_finger_contact)
         self.model = robot.model
         self.data = robot.model.createData()  # own data: never clobbers the robot's
+        self._tree_ok, self._tree = _tree_arrays(self.model)
         self._base = robot.collision_model.copy()
         if convexify:
             self._convexify(self._base)
@@ -479,6 +588,10 @@ class CollisionScene:
             gm.addCollisionPair(pin.CollisionPair(min(a, b), max(a, b)))
         self.geometry_model = gm
         self.geometry_data = pin.GeometryData(gm)
+        # the object pieces hang on the universe joint: their placement in the model is the
+        # object pose, so updateGeometryPlacements places them with the robot (set per new pose)
+        self._object_geoms = [gm.geometryObjects[i] for i in self._object_ids]
+        self._placed_T: FloatArray | None = None
         for request in self.geometry_data.distanceRequests:
             # GJK's default 1e-6 relative tolerance leaves ~5 µm errors on 3 cm gaps; tightening
             # it costs a couple of iterations on these small hulls
@@ -519,6 +632,8 @@ class CollisionScene:
         self._joints_used = np.unique(joint)
         self._static = np.flatnonzero(joint == 0)
         self._is_static = joint == 0
+        self._is_object = np.zeros(n, dtype=np.bool_)
+        self._is_object[self._object_index] = True
         self._select_cache: dict[tuple[Any, ...], np.ndarray] = {}
         arm_names = self.robot.arm_names
         self._pair_arm_mask = {
@@ -537,28 +652,53 @@ class CollisionScene:
         """Number of active pairs per group."""
         return {g: int(np.sum(self._pair_group == i)) for i, g in enumerate(GROUPS)}
 
-    def _place(self, q: Any, T_body_object: Any) -> tuple[FloatArray, FloatArray]:
-        """FK and geometry placements; world box centres (G, 3) and rotations (G, 3, 3)."""
-        q = self.robot.check_q(q)
-        model, data, gm, gd = self.model, self.data, self.geometry_model, self.geometry_data
-        pin.forwardKinematics(model, data, q)
-        pin.updateGeometryPlacements(model, data, gm, gd)
-        T = np.eye(4) if T_body_object is None else np.asarray(T_body_object, dtype=float)
-        H = np.array([M.homogeneous for M in data.oMi])  # one call per joint, not two
-        gj = self._geom_joint
-        Hg = H[gj]
-        centres = np.einsum("gij,gj->gi", Hg[:, :3, :3], self._centre) + Hg[:, :3, 3]
-        rotations = Hg[:, :3, :3] @ self._box_R
-        if self._object_ids:
-            if T.shape != (4, 4):
-                raise ConfigError("T_body_object", f"expected (4, 4), got {T.shape}")
+    def _object_poses(self, T_body_object: Any, n: int = 1) -> FloatArray:
+        """The object pose as ``(1, 4, 4)``, or ``(n, 4, 4)`` per configuration (identity without one)."""
+        if T_body_object is None or not self._object_ids:
+            return _EYE4
+        T = np.asarray(T_body_object, dtype=float)
+        if T.shape == (4, 4):
+            return T[None]
+        if T.shape != (n, 4, 4):
+            raise ConfigError("T_body_object", f"expected (4, 4) or ({n}, 4, 4), got {T.shape}")
+        return T
+
+    def _sync(self, q: FloatArray, T: FloatArray) -> None:
+        """Pinocchio's geometry placements at ``q`` with the object at ``T (4, 4)`` (narrow phase)."""
+        pin.forwardKinematics(self.model, self.data, q)
+        if self._object_geoms and (self._placed_T is None or not np.array_equal(T, self._placed_T)):
             M = pin.SE3(T[:3, :3], T[:3, 3])
-            for i in self._object_ids:
-                gd.oMg[i] = M
-            ids = self._object_index
-            centres[ids] = self._centre[ids] @ T[:3, :3].T + T[:3, 3]
-            rotations[ids] = T[:3, :3] @ self._box_R[ids]
-        return centres, rotations
+            for g in self._object_geoms:
+                g.placement = M
+            self._placed_T = np.array(T)
+        pin.updateGeometryPlacements(self.model, self.data, self.geometry_model, self.geometry_data)
+
+    def _broad(self, Q: FloatArray, T: FloatArray, pairs: np.ndarray, margin: float) -> BoolArray:
+        """``(N, P)`` mask of ``pairs`` whose bounding volumes come within ``margin`` at each
+        configuration of ``Q (N, nq)`` (object at ``T (1 or N, 4, 4)``).
+
+        One compiled pass per configuration: joint placements by the kernel's own tree FK (the
+        placements from Pinocchio cost ~1 µs per joint to read from Python), the geometries'
+        boxes, then spheres and a separating-axis test of oriented boxes per pair (~1600 pairs
+        on the aerial robot in a few µs; spheres alone let a safe-volume cylinder, a 1.3 m disc,
+        pass every arm piece, and are loose on long links).
+        """
+        near = np.empty((len(Q), len(pairs)), dtype=np.bool_)
+        if not len(pairs) or not len(Q):
+            return near
+        H = _NO_H
+        if not self._tree_ok:
+            H = np.empty((len(Q), self.model.njoints, 4, 4))
+            for i, q in enumerate(Q):
+                pin.forwardKinematics(self.model, self.data, q)
+                H[i] = [M.homogeneous for M in self.data.oMi]
+        _broad_batch(Q, T, self._tree_ok, H, *self._tree, self._geom_joint, self._is_object, self._centre,  # type: ignore[call-arg]
+                     self._box_R, pairs, self._pair_a, self._pair_b, self._radius, self._half, float(margin), near)
+        return near
+
+    def _place(self, q: Any, T_body_object: Any) -> None:
+        """Pinocchio's geometry placements at ``q`` (``geometry_data.oMg``), object included."""
+        self._sync(self.robot.check_q(q), self._object_poses(T_body_object)[0])
 
     def _select(self, groups: Sequence[str], arms: Sequence[str] | None) -> np.ndarray:
         key = (tuple(groups), None if arms is None else tuple(arms))
@@ -580,26 +720,24 @@ class CollisionScene:
         self._select_cache[key] = out
         return out
 
-    def _near(self, placed: tuple[FloatArray, FloatArray], pairs: np.ndarray, margin: float) -> np.ndarray:
-        """Pairs whose bounding volumes come within ``margin``.
-
-        Two conservative tests in one compiled loop over the pairs (~1600 on the aerial robot, a
-        few µs where numpy temporaries cost ~100 µs): bounding spheres, then a separating-axis
-        test of the oriented bounding boxes with box a grown by ``margin`` (spheres alone let a
-        safe-volume cylinder, a 1.3 m disc, pass every arm piece, and are loose on long links).
-        """
-        centres, rotations = placed
-        keep = _near_pairs(pairs, self._pair_a, self._pair_b, centres, rotations, self._radius,
-                           self._half, self._is_static, float(margin))
-        return pairs[keep]
+    def _near(self, q: FloatArray, T: FloatArray, pairs: np.ndarray, margin: float) -> np.ndarray:
+        """The pairs of ``pairs`` that pass the broad phase at ``q``; Pinocchio's placements are
+        updated only when some do (the narrow phase needs them)."""
+        near = pairs[self._broad(q[None], T, pairs, margin)[0]]
+        if len(near):
+            self._sync(q, T[0])
+        return near
 
     def _colliding_pairs(self, q: Any, T_body_object: Any, pairs: np.ndarray, stop: bool) -> list[int]:
-        placed = self._place(q, T_body_object)
+        q = self.robot.check_q(q)
+        return self._narrow(q, self._object_poses(T_body_object), pairs, stop)
+
+    def _narrow(self, q: FloatArray, T: FloatArray, pairs: np.ndarray, stop: bool) -> list[int]:
         out = []
         gm, gd = self.geometry_model, self.geometry_data
-        for k in self._near(placed, pairs, 0.0):
-            if pin.computeCollision(gm, gd, int(k)):
-                out.append(int(k))
+        for k in self._near(q, T, pairs, 0.0).tolist():
+            if pin.computeCollision(gm, gd, k):
+                out.append(k)
                 if stop:
                     break
         return out
@@ -616,14 +754,23 @@ class CollisionScene:
         self, Q: Any, T_body_object: Any = None, *, groups: Sequence[str] = GROUPS,
         arms: Sequence[str] | None = None,
     ) -> BoolArray:
-        """:meth:`in_collision` for ``Q (N, nq)``; ``T_body_object`` (4, 4) or (N, 4, 4)."""
-        Q = np.asarray(Q, dtype=float).reshape(-1, self.robot.nq)
-        T = None if T_body_object is None else np.asarray(T_body_object, dtype=float)
+        """:meth:`in_collision` for ``Q (N, nq)``; ``T_body_object`` (4, 4) or (N, 4, 4).
+
+        The broad phase runs for all configurations in one compiled call; coal sees only the
+        configurations (and pairs) that survive it.
+        """
+        Q = np.ascontiguousarray(np.asarray(Q, dtype=float).reshape(-1, self.robot.nq))
+        T = self._object_poses(T_body_object, len(Q))
         pairs = self._select(groups, arms)
+        near = self._broad(Q, T, pairs, 0.0)
         out = np.zeros(len(Q), dtype=bool)
-        for i, q in enumerate(Q):
-            Ti = T if T is None or T.ndim == 2 else T[i]
-            out[i] = bool(self._colliding_pairs(q, Ti, pairs, stop=True))
+        gm, gd = self.geometry_model, self.geometry_data
+        for i in np.flatnonzero(near.any(axis=1)).tolist():
+            self._sync(Q[i], T[i if len(T) > 1 else 0])
+            for k in pairs[near[i]].tolist():
+                if pin.computeCollision(gm, gd, k):
+                    out[i] = True
+                    break
         return out
 
     def check(self, q: Any, T_body_object: Any = None) -> CollisionReport:
@@ -657,9 +804,9 @@ class CollisionScene:
         broad phase at ``threshold``, then only the distance value per candidate.
         """
         sel = self._select(groups, arms)
-        placed = self._place(q, T_body_object)
+        q = self.robot.check_q(q)
         gm, gd = self.geometry_model, self.geometry_data
-        near = self._near(placed, sel, float(threshold))
+        near = self._near(q, self._object_poses(T_body_object), sel, float(threshold))
         d = np.array([pin.computeDistance(gm, gd, k).min_distance for k in near.tolist()], dtype=float)
         keep = d < threshold
         return near[keep], d[keep]
@@ -692,9 +839,12 @@ class CollisionScene:
             sel = np.asarray(pairs, dtype=np.int64)
             if arms is not None:
                 sel = np.intersect1d(sel, self._select(GROUPS, arms))
-        placed = self._place(q, T_body_object)
+        q = self.robot.check_q(q)
+        T = self._object_poses(T_body_object)
         if max_distance is not None:
-            sel = self._near(placed, sel, float(max_distance))
+            sel = self._near(q, T, sel, float(max_distance))
+        else:
+            self._sync(q, T[0])
         gm, gd = self.geometry_model, self.geometry_data
         results = [pin.computeDistance(gm, gd, k) for k in sel.tolist()]
         d = np.array([r.min_distance for r in results], dtype=float)

@@ -561,18 +561,29 @@ def _collision_reasons(
     aperture (contact width plus clearance): open fingers must clear the object, so the whole
     gripper is checked, the finger pads included.
     """
-    reason = np.full(len(q_grasp), "", dtype=object)
+    n = len(q_grasp)
+    reason = np.full(n, "", dtype=object)
+    if n == 0:
+        return reason
+    # rows 0..n-1: the approaching poses, n..2n-1: the grasps, all in one batched query
+    Q = np.repeat(np.asarray(q_current, dtype=float)[None, :], 2 * n, axis=0)
+    fingers = robot.finger_q_indices(arm)
+    if len(fingers):  # robot.set_aperture for every row at once
+        opening = np.clip(np.asarray(aperture, dtype=float)[:, None] / len(fingers), robot.lower[fingers],
+                          robot.upper[fingers])
+        Q[:, fingers] = np.concatenate([opening, opening])
     idx = robot.arm_q_indices(arm)
+    Q[:n, idx] = q_approach
+    Q[n:, idx] = q_grasp
     arms = (arm,)
-    for k in range(len(q_grasp)):
-        q = robot.set_aperture(q_current, arm, float(aperture[k]))
-        for q_arm in (q_approach[k], q_grasp[k]):
-            q[idx] = q_arm
-            # one query for both groups; which one collided is only asked for the rare hit
-            if scene.in_collision(q, T_body_object, groups=("airframe", "object"), arms=arms):
-                airframe = scene.in_collision(q, T_body_object, groups=("airframe",), arms=arms)
-                reason[k] = "collision_airframe" if airframe else "collision_object"
-                break
+    hit = scene.in_collision_batch(Q, T_body_object, groups=("airframe", "object"), arms=arms)
+    # the approaching pose is checked first: its hit is the reason when both collide
+    bad = np.flatnonzero(hit[:n] | hit[n:])
+    if len(bad):
+        rows = np.where(hit[bad], bad, bad + n)
+        # which group collided is only asked for the (rarer) hits
+        airframe = scene.in_collision_batch(Q[rows], T_body_object, groups=("airframe",), arms=arms)
+        reason[bad] = np.where(airframe, "collision_airframe", "collision_object")
     return reason
 
 
@@ -746,14 +757,16 @@ def _arms_collide(
     clearance: float,
 ) -> bool:
     """Whether the arms (each other, or themselves) collide at the approach or the grasp."""
-    for phase in ("q_approach", "q_grasp"):
-        q = q_current.copy()
-        for arm, g in choice.items():
-            q[robot.arm_q_indices(arm)] = getattr(g, phase)
-            q = robot.set_aperture(q, arm, g.width + 2.0 * clearance)
-        if scene.in_collision(q, T_body_object, groups=("arms",)):
-            return True
-    return False
+    Q = np.repeat(np.asarray(q_current, dtype=float)[None, :], 2, axis=0)  # approach, grasp
+    for arm, g in choice.items():
+        idx = robot.arm_q_indices(arm)
+        Q[0, idx] = g.q_approach
+        Q[1, idx] = g.q_grasp
+        fingers = robot.finger_q_indices(arm)
+        if len(fingers):
+            Q[:, fingers] = robot.set_aperture(Q[0], arm, g.width + 2.0 * clearance)[fingers]
+    # both phases in one batched query (one broad-phase call)
+    return bool(scene.in_collision_batch(Q, T_body_object, groups=("arms",)).any())
 
 
 __all__ = [
