@@ -606,6 +606,8 @@ def servo_step(
     nan = np.full(len(arms), np.nan)
     path_state: dict[str, Any] = {}
 
+    if stop or home:
+        path_state.update(path=None, path_key=None, path_index=0)  # a new pre-catch path afterwards
     if stop:
         # the e-stop holds the arms where they are now: zero commanded motion from this tick
         aperture = _current_aperture(robot, q_meas, arms)
