@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import re
+import threading
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -174,9 +175,10 @@ class Robot:
         self.name = name
         self.urdf_path = urdf_path
         self.model = model
-        self.data = model.createData()
+        # pinocchio Data is scratch space written by every query: one per thread, so a monitor
+        # thread (the fallback) and the servo can use the same Robot safely
+        self._local = threading.local()
         self.collision_model = collision_model
-        self.collision_data = pin.GeometryData(collision_model)
         self.package_dirs = list(package_dirs)
         self.safe_volume_links = tuple(safe_volume_links)
         self.camera_frame = camera_frame
@@ -193,7 +195,25 @@ class Robot:
         home.setflags(write=False)
         self.home: FloatArray = home
         self._frame_ids: dict[str, int] = {f.name: i for i, f in enumerate(model.frames)}
+        self._pairs_version = 0
         self._setup_self_collision()
+
+    @property
+    def data(self) -> pin.Data:
+        """This thread's pinocchio ``Data`` (created on first use in each thread)."""
+        data = getattr(self._local, "data", None)
+        if data is None:
+            data = self._local.data = self.model.createData()
+        return data
+
+    @property
+    def collision_data(self) -> pin.GeometryData:
+        """This thread's pinocchio ``GeometryData`` of the self-collision pairs."""
+        gd = getattr(self._local, "collision_data", None)
+        if gd is None or getattr(self._local, "pairs_version", -1) != self._pairs_version:
+            gd = self._local.collision_data = pin.GeometryData(self.collision_model)
+            self._local.pairs_version = self._pairs_version
+        return gd
 
     # --- construction helpers ----------------------------------------------------------------
 
@@ -233,7 +253,7 @@ class Robot:
             gm.addCollisionPair(pair)
         if self.srdf_path is not None:
             pin.removeCollisionPairs(self.model, gm, str(self.srdf_path), False)
-        self.collision_data = pin.GeometryData(gm)
+        self._pairs_version += 1
         touching: list[Any] = []
         if gm.collisionPairs:
             pin.computeCollisions(self.model, self.data, gm, self.collision_data, self.home, False)
@@ -244,7 +264,7 @@ class Robot:
             ]
             for pair in touching:
                 gm.removeCollisionPair(pair)
-            self.collision_data = pin.GeometryData(gm)
+            self._pairs_version += 1
         #: pairs dropped because they touch at ``home`` (always-touching neighbours)
         self.excluded_at_home = len(touching)
 

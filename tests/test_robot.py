@@ -176,3 +176,34 @@ def test_wrong_configuration_size_is_a_graspkit_error() -> None:
     robot = load_robot("ur5")
     with pytest.raises(GraspkitError, match=r"expected shape \(6,\)"):
         robot.tcp_pose("arm", np.zeros(3))
+
+
+def test_kinematics_are_thread_safe() -> None:
+    """A monitor thread and the servo share one Robot: each thread has its own pinocchio Data."""
+    import sys
+    import threading
+
+    robot = load_robot("ur5")
+    qa, qb = robot.random_configurations(2, rng=7)
+    Ta, Tb = robot.tcp_pose("arm", qa), robot.tcp_pose("arm", qb)
+    wrong = []
+    stop = threading.Event()
+
+    def other() -> None:
+        while not stop.is_set():
+            if not np.allclose(robot.tcp_pose("arm", qb), Tb):
+                wrong.append("b")
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        worker = threading.Thread(target=other)
+        worker.start()
+        for _ in range(5000):
+            if not np.allclose(robot.tcp_pose("arm", qa), Ta):
+                wrong.append("a")
+        stop.set()
+        worker.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert not wrong
