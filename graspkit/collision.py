@@ -394,6 +394,38 @@ def _convex(points: FloatArray) -> coal.Convex:
     raise CollisionModelError(f"convex hull of a piece with {len(pts)} points failed in coal")
 
 
+@njit(cache=True)
+def _distance_rows(q, parent, qi, rev, A, B, C, p0, axis, col, joint_a, joint_b, p_a, p_b, nrm, rows):  # pragma: no cover
+    """``rows (P, n) = ∂d/∂v``: nᵀ(J_b(p_b) − J_a(p_a)) with J(p) the Jacobian of the point p
+    fixed to its joint's body; joint j's column ``col[j]`` (−1: not a variable) gets, for every
+    ancestor of the body, n·(z × (p − o)) (revolute, axis z through o) or n·z (prismatic)."""
+    H = np.empty((parent.shape[0], 4, 4))
+    _tree_fk(q, parent, qi, rev, A, B, C, p0, axis, H)
+    for k in range(rows.shape[0]):
+        for c in range(rows.shape[1]):
+            rows[k, c] = 0.0
+        n0, n1, n2 = nrm[k, 0], nrm[k, 1], nrm[k, 2]
+        for side in range(2):
+            j = joint_a[k] if side == 0 else joint_b[k]
+            sign = -1.0 if side == 0 else 1.0
+            pt = p_a[k] if side == 0 else p_b[k]
+            while j > 0:
+                c = col[j]
+                if c >= 0:
+                    z0 = H[j, 0, 0] * axis[j, 0] + H[j, 0, 1] * axis[j, 1] + H[j, 0, 2] * axis[j, 2]
+                    z1 = H[j, 1, 0] * axis[j, 0] + H[j, 1, 1] * axis[j, 1] + H[j, 1, 2] * axis[j, 2]
+                    z2 = H[j, 2, 0] * axis[j, 0] + H[j, 2, 1] * axis[j, 1] + H[j, 2, 2] * axis[j, 2]
+                    if rev[j]:
+                        r0 = pt[0] - H[j, 0, 3]
+                        r1 = pt[1] - H[j, 1, 3]
+                        r2 = pt[2] - H[j, 2, 3]
+                        val = n0 * (z1 * r2 - z2 * r1) + n1 * (z2 * r0 - z0 * r2) + n2 * (z0 * r1 - z1 * r0)
+                    else:
+                        val = n0 * z0 + n1 * z1 + n2 * z2
+                    rows[k, c] += sign * val
+                j = parent[j]
+
+
 def _tree_arrays(model: pin.Model) -> tuple[bool, tuple[np.ndarray, ...]]:
     """The joint tree as flat arrays for :func:`_tree_fk`, and whether the kernel supports it
     (every joint one revolute or prismatic coordinate; else the broad phase asks Pinocchio)."""
@@ -461,6 +493,7 @@ class CollisionScene:
         self.model = robot.model
         self.data = robot.model.createData()  # own data: never clobbers the robot's
         self._tree_ok, self._tree = _tree_arrays(self.model)
+        self._columns: dict[tuple[int, ...], IntArray] = {}
         self._base = robot.collision_model.copy()
         if convexify:
             self._convexify(self._base)
@@ -846,32 +879,40 @@ class CollisionScene:
         else:
             self._sync(q, T[0])
         gm, gd = self.geometry_model, self.geometry_data
-        results = [pin.computeDistance(gm, gd, k) for k in sel.tolist()]
-        d = np.array([r.min_distance for r in results], dtype=float)
-        if max_distance is not None:
-            # the broad phase lets through about twice the pairs kept: read witness points only
-            # for those within max_distance
-            keep = d <= max_distance
-            sel, d = sel[keep], d[keep]
-            results = [r for r, k in zip(results, keep.tolist()) if k]
+        limit = np.inf if max_distance is None else float(max_distance)
+        # one pass over the pairs: the distance, and the witness points only for pairs within
+        # max_distance (the broad phase lets through about twice the pairs kept)
+        kept: list[int] = []
+        d_kept: list[float] = []
+        p1: list[FloatArray] = []
+        p2: list[FloatArray] = []
+        for k in sel.tolist():
+            res = pin.computeDistance(gm, gd, k)
+            dk = res.min_distance
+            if dk <= limit:
+                kept.append(k)
+                d_kept.append(dk)
+                p1.append(res.getNearestPoint1())
+                p2.append(res.getNearestPoint2())
+        sel = np.array(kept, dtype=np.int64)
+        d = np.array(d_kept, dtype=float)
         n = len(sel)
-        pa = np.empty((n, 3))
-        pb = np.empty((n, 3))
-        coal_n = np.empty((n, 3))
+        P1 = np.array(p1, dtype=float).reshape(n, 3)
+        P2 = np.array(p2, dtype=float).reshape(n, 3)
         # pinocchio orders a pair (min index, max index): swap back so that a is the arm side
-        for i, (res, swap) in enumerate(zip(results, self._swap[sel].tolist())):
-            if swap:
-                pa[i], pb[i], coal_n[i] = res.getNearestPoint2(), res.getNearestPoint1(), -res.normal
-            else:
-                pa[i], pb[i], coal_n[i] = res.getNearestPoint1(), res.getNearestPoint2(), res.normal
+        swap = self._swap[sel][:, None]
+        pa = np.where(swap, P2, P1)
+        pb = np.where(swap, P1, P2)
         gap = pb - pa
         length = np.sqrt(np.einsum("ij,ij->i", gap, gap))
         # the witness points give the normal exactly when apart; coal's normal when touching
         nrm = gap / np.maximum(length, 1e-300)[:, None]
-        touching = (length <= 1e-9) | (d <= 0)
-        if touching.any():
-            cn = coal_n[touching]
-            nrm[touching] = cn / np.maximum(np.linalg.norm(cn, axis=1), 1e-12)[:, None]
+        touching = np.flatnonzero((length <= 1e-9) | (d <= 0))
+        for i in touching.tolist():
+            cn = np.array(gd.distanceResults[int(sel[i])].normal, dtype=float)
+            if self._swap[sel[i]]:
+                cn = -cn
+            nrm[i] = cn / max(float(np.linalg.norm(cn)), 1e-12)
         ga, gb = self._pair_a[sel], self._pair_b[sel]
         return Distances(
             distance=d, p_a=pa, p_b=pb, normal=nrm,
@@ -882,6 +923,46 @@ class CollisionScene:
             group=tuple(self._pair_group_name[sel].tolist()),
             pair=np.array(sel, dtype=np.int64),
         )
+
+    def distance_jacobian(self, q: Any, distances: Distances, v_indices: Any) -> FloatArray:
+        """Rate of each pair's distance per joint velocity: ``(P, len(v_indices))`` rows with
+        ``ḋ = row · v[v_indices]``, i.e. nᵀ(J_b(p_b) − J_a(p_a)) for the witness points fixed
+        to their links (the QP's velocity dampers).
+
+        Args:
+            q: (nq,) configuration the distances were computed at.
+            distances: :meth:`distances` at ``q``.
+            v_indices: velocity indices of the joints that move (other joints count as fixed).
+        """
+        q = self.robot.check_q(q)
+        v = np.asarray(v_indices, dtype=np.int64)
+        key = tuple(v.tolist())
+        col = self._columns.get(key)
+        if col is None:
+            col = np.full(self.model.njoints, -1, dtype=np.int64)
+            where = {int(x): c for c, x in enumerate(key)}
+            for j in range(1, self.model.njoints):
+                col[j] = where.get(int(self.model.joints[j].idx_v), -1)
+            self._columns[key] = col
+        rows = np.empty((len(distances), len(v)))
+        if not len(distances):
+            return rows
+        if self._tree_ok:
+            _distance_rows(q, *self._tree, col, distances.joint_a, distances.joint_b, distances.p_a, distances.p_b,
+                           distances.normal, rows)  # type: ignore[call-arg]
+            return rows
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        rows[:] = 0.0
+        for k in range(len(distances)):
+            for joint, point, sign in ((distances.joint_a[k], distances.p_a[k], -1.0),
+                                       (distances.joint_b[k], distances.p_b[k], 1.0)):
+                if joint > 0:
+                    J = np.asarray(pin.getJointJacobian(model, data, int(joint), pin.LOCAL_WORLD_ALIGNED))[:, v]
+                    r = point - data.oMi[int(joint)].translation
+                    n = distances.normal[k]
+                    rows[k] += sign * (n @ J[:3] + np.cross(r, n) @ J[3:])
+        return rows
 
     def __repr__(self) -> str:
         counts = ", ".join(f"{g}: {n}" for g, n in self.pair_groups().items())

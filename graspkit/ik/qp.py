@@ -21,7 +21,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from graspkit.errors import ConfigError
 from graspkit.ik.config import DEFAULT_CONFIG, IKConfig, IKResult
@@ -94,7 +93,7 @@ def build_qp(
     if scene is not None:
         dist = scene.distances(q, T_body_object, arms=tuple(arms), max_distance=config.d_influence)
         if len(dist.distance):
-            G, h = _damper_rows(robot, q, v_idx, dist, scene.d_safe, config, dt)
+            G, h = _damper_rows(scene, q, v_idx, dist, config, dt)
     return dict(P=P, c=c, G=G, h=h, lb=lb, ub=ub, q_indices=q_idx, v_indices=v_idx, position_error=pe_max,
                 orientation_error=re_max, converged=converged, distances=dist)
 
@@ -115,40 +114,17 @@ def _arm_arrays(robot: Any, arms: tuple[str, ...]) -> tuple[np.ndarray, ...]:
 
 
 def _damper_rows(
-    robot: Any, q: FloatArray, v_idx: np.ndarray, dist: Any, d_safe: float, config: IKConfig,
-    dt: float, guard: bool = False,
+    scene: Any, q: FloatArray, v_idx: np.ndarray, dist: Any, config: IKConfig, dt: float, guard: bool = False,
 ) -> tuple[FloatArray, FloatArray]:
     """Rows ``G Δθ <= h`` of the velocity dampers (``guard``: the no-crossing rows
     ``Δd >= −(d − d_safe)`` of pairs found beyond ``d_influence``)."""
-    model, data = robot.model, robot.data
-    pin.computeJointJacobians(model, data, q)
+    d_safe = scene.d_safe
     span = config.d_influence - d_safe
     if span <= 0:
         raise ConfigError("d_influence", f"must exceed the scene's d_safe={d_safe}, got {config.d_influence}")
-    # one Jacobian per distinct joint, then all pairs at once: nᵀ J_p = nᵀ J_v + (r × n)ᵀ J_ω
-    # for the point p = o + r fixed to the joint's body (J_p = J_v − [r]× J_ω)
-    ja, jb = np.asarray(dist.joint_a), np.asarray(dist.joint_b)
-    joints, inverse = np.unique(np.concatenate([ja, jb]), return_inverse=True)
-    Jall = np.zeros((len(joints), 6, len(v_idx)))
-    origin = np.zeros((len(joints), 3))
-    for slot, j in enumerate(joints.tolist()):
-        if j > 0:
-            Jall[slot] = _joint_jacobian(model, data, j)[:, v_idx]
-            origin[slot] = data.oMi[j].translation
-    n = len(ja)
-    rows = np.zeros((n, len(v_idx)))
-    for side, sign in ((0, 1.0), (1, -1.0)):
-        u = inverse[side * n : (side + 1) * n]
-        points = dist.p_a if side == 0 else dist.p_b
-        nrm = dist.normal
-        r = points - origin[u]
-        rxn = np.empty_like(r)  # r × n written out: np.cross costs ~10 µs per call here
-        rxn[:, 0] = r[:, 1] * nrm[:, 2] - r[:, 2] * nrm[:, 1]
-        rxn[:, 1] = r[:, 2] * nrm[:, 0] - r[:, 0] * nrm[:, 2]
-        rxn[:, 2] = r[:, 0] * nrm[:, 1] - r[:, 1] * nrm[:, 0]
-        Ju = Jall[u]
-        rows += sign * (np.einsum("pi,pic->pc", nrm, Ju[:, :3]) + np.einsum("pi,pic->pc", rxn, Ju[:, 3:]))
-        # a static side (joint 0) has a zero Jacobian: its rows stay zero
+    # ḋ = nᵀ(J_b(p_b) − J_a(p_a)) Δθ/dt for the witness points fixed to their links; the
+    # damper asks ḋ·dt >= −gain (d − d_safe), i.e. −(∂d/∂θ) Δθ <= gain (d − d_safe)
+    rows = -scene.distance_jacobian(q, dist, v_idx)
     # aim a little above d_safe: the rows are first-order, and a step that ends exactly on
     # d_safe overshoots it by the curvature term
     target = d_safe + _LIN_MARGIN
@@ -156,10 +132,6 @@ def _damper_rows(
         return rows, dist.distance - target
     gain = min(config.xi * dt / span, 1.0)
     return rows, gain * (dist.distance - target)
-
-
-def _joint_jacobian(model: pin.Model, data: pin.Data, joint: int) -> FloatArray:
-    return np.asarray(pin.getJointJacobian(model, data, joint, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED))
 
 
 def _solve(P: FloatArray, c: FloatArray, G: FloatArray | None, h: FloatArray | None,
@@ -251,7 +223,7 @@ def qp_step(
         row_of.update(new)
         extra = scene.distances(q, T_body_object, pairs=new)
         d_now.update(zip(extra.pair.tolist(), extra.distance.tolist()))
-        G2, h2 = _damper_rows(robot, q, qp["v_indices"], extra, scene.d_safe, config, step_dt, guard=True)
+        G2, h2 = _damper_rows(scene, q, qp["v_indices"], extra, config, step_dt, guard=True)
         G = G2 if G is None else np.vstack([G, G2])
         h = h2 if h is None else np.concatenate([h, h2])
     x = np.asarray(x, dtype=float)
