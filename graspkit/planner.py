@@ -14,6 +14,7 @@ the IK from the stored solutions; it is what the servo's fallback monitor calls.
 from __future__ import annotations
 
 import time
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -22,11 +23,11 @@ import numpy as np
 
 from graspkit.collision import CollisionScene
 from graspkit.database import GraspDatabase
-from graspkit.errors import ConfigError
+from graspkit.errors import ConfigError, CorruptDatabase
 from graspkit.ik import IKTask, solve_ik_batch
 from graspkit.quality import QualityConfig, aerial_task_wrenches, evaluate_grasps
 from graspkit.robot import Robot
-from graspkit.transforms import invert, make_transform
+from graspkit.transforms import check_transform, invert, make_transform
 from graspkit.typed import BoolArray, FloatArray, IntArray, Transform
 
 #: Why a candidate (or a pair) was rejected, in the order the checks run.
@@ -257,7 +258,9 @@ class GraspPlan:
             return None
         return max(self.rejections, key=lambda r: self.rejections[r])
 
-    def update(self, T_body_object: Transform, q_current: Any, *, top: int | None = None) -> GraspPlan:
+    def update(
+        self, T_body_object: Transform, q_current: Any, *, top: int | None = None, gravity_body: Any | None = None
+    ) -> GraspPlan:
         """Re-check grasps of this plan for a new relative pose and re-rank them.
 
         With ``top=None`` the whole kept feasible set of each arm is re-checked and re-paired;
@@ -265,10 +268,12 @@ class GraspPlan:
         monitor: a few milliseconds). The IK is warm-started from the stored solutions, so a small
         motion costs a few iterations per grasp. Grasps not feasible in this plan are never
         considered: when the object has moved far, call :func:`plan_grasps` again.
+        ``gravity_body`` updates the gravity direction of the task metric (the UAV tilts).
         """
         t0 = time.perf_counter()
-        T_body_object = np.asarray(T_body_object, dtype=float)
+        T_body_object = check_transform(T_body_object, "T_body_object")
         q_current = self.robot.check_q(q_current, "q_current")
+        config = self.config if gravity_body is None else replace(self.config, gravity_body=_gravity(gravity_body))
         rejections = dict.fromkeys(REASONS, 0)
         sources = self.feasible if top is None else _ranked_sets(self.grasps[:top], self.feasible)
         feasible: dict[str, ArmFeasibleSet] = {}
@@ -276,11 +281,11 @@ class GraspPlan:
             T_object_tcp = _candidate_poses(self.db, kept.candidate, kept.flipped)
             feasible[arm] = _check_arm(
                 self.robot, self.scene, self.db, arm, kept.candidate, kept.flipped, T_object_tcp,
-                T_body_object, q_current, self.config, rejections, q_warm=(kept.q_grasp, kept.q_approach),
+                T_body_object, q_current, config, rejections, q_warm=(kept.q_grasp, kept.q_approach),
             )
         combos = None if top is None else _ranked_combos(self.grasps[:top], feasible)
         grasps, _ = _pair_and_rank(
-            self.robot, self.scene, self.db, feasible, T_body_object, q_current, self.config, rejections,
+            self.robot, self.scene, self.db, feasible, T_body_object, q_current, config, rejections,
             combos=combos, scales=self.scales, sticky=None if self.best is None else self.best.key,
         )
         return replace(
@@ -290,6 +295,7 @@ class GraspPlan:
             rejections=rejections,
             T_body_object=T_body_object,
             q_current=q_current,
+            config=config,
             seconds=time.perf_counter() - t0,
             candidates_checked=sum(len(f) for f in sources.values()),
         )
@@ -316,6 +322,7 @@ def plan_grasps(
     *,
     scene: CollisionScene | None = None,
     arms: Sequence[str] | None = None,
+    gravity_body: Any | None = None,
 ) -> GraspPlan:
     """Plan ranked grasps of the database's object at ``T_body_object`` for ``robot``.
 
@@ -329,16 +336,19 @@ def plan_grasps(
         scene: collision scene holding the robot and the object's convex pieces; built from the
             database's mesh when omitted (pass it to reuse its caches).
         arms: arms to plan for (default all; two arms give dual grasps).
+        gravity_body: gravity in the body frame [m/s²] for the task metric, e.g.
+            ``R_world_bodyᵀ @ (0, 0, −9.81)`` for a tilted UAV (default ``config.gravity_body``).
 
     Returns:
         A :class:`GraspPlan`; an empty one carries the rejection counts instead of raising.
     """
     t0 = time.perf_counter()
     config = config or PlannerConfig()
-    T_body_object = np.asarray(T_body_object, dtype=float)
-    if T_body_object.shape != (4, 4):
-        raise ConfigError("T_body_object", f"expected a 4×4 transform, got shape {T_body_object.shape}")
+    T_body_object = check_transform(T_body_object, "T_body_object")
     q_current = robot.home.copy() if q_current is None else robot.check_q(q_current, "q_current")
+    _check_database(db)
+    if gravity_body is not None:
+        config = replace(config, gravity_body=_gravity(gravity_body))
     arms = tuple(robot.arm_names if arms is None else arms)
     for arm in arms:
         robot.arm(arm)
@@ -382,6 +392,26 @@ def scene_for(robot: Robot, db: GraspDatabase) -> CollisionScene:
 
 
 # --- per-arm feasibility ------------------------------------------------------------------------
+_DB_KEYS = ("center_of_mass", "rho", "mass")
+
+
+def _check_database(db: GraspDatabase) -> None:
+    """The planner needs the object's centre of mass, ρ and mass from the database metadata."""
+    missing = [k for k in _DB_KEYS if k not in db.meta]
+    if missing:
+        raise CorruptDatabase(
+            getattr(db, "path", None) or "<database>",
+            f"metadata lacks {', '.join(missing)} (needed for the dual-grasp quality); rebuild it",
+        )
+
+
+def _gravity(g: Any) -> tuple[float, float, float]:
+    v = np.asarray(g, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ConfigError("gravity_body", f"expected a finite 3-vector [m/s²], got {v}")
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
 
 
 def _candidate_order(db: GraspDatabase) -> IntArray:
@@ -479,7 +509,7 @@ def _check_arm(
     )
 
 
-_REACH_CACHE: dict[tuple[int, str], float] = {}
+_REACH_CACHE: weakref.WeakKeyDictionary[Robot, dict[str, float]] = weakref.WeakKeyDictionary()
 
 
 def arm_reach(robot: Robot, arm: str, samples: int = 4000) -> float:
@@ -488,15 +518,15 @@ def arm_reach(robot: Robot, arm: str, samples: int = 4000) -> float:
     Sampling underestimates the true maximum slightly; the full extension is among the samples'
     neighbourhood for the arms here, and ``PlannerConfig.reach_margin`` covers the rest.
     """
-    key = (id(robot), arm)
-    if key not in _REACH_CACHE:
+    cached = _REACH_CACHE.setdefault(robot, {})
+    if arm not in cached:
         Q = robot.random_configurations(samples, rng=0)
         Q[0] = robot.home
         Q[1, robot.arm_q_indices(arm)] = 0.0
         tcp = robot.tcp_poses(arm, Q)[:, :3, 3]
         base = robot.frame_poses(robot.arm(arm).base_frame, Q)[:, :3, 3]
-        _REACH_CACHE[key] = float(np.max(np.linalg.norm(tcp - base, axis=1))) * 1.01
-    return _REACH_CACHE[key]
+        cached[arm] = float(np.max(np.linalg.norm(tcp - base, axis=1))) * 1.01
+    return cached[arm]
 
 
 def _solve(

@@ -27,6 +27,25 @@ def make_transform(rotation: ArrayLike | None = None, translation: ArrayLike | N
     return T
 
 
+def check_transform(T: ArrayLike, field: str = "T", tol: float = 1e-6) -> Transform:
+    """``T`` as a float ``(4, 4)`` rigid transform, or a :class:`ConfigError` naming ``field``.
+
+    Rejects NaN/inf, a rotation block that is not orthonormal within ``tol`` or is a mirror
+    (det < 0), and a last row other than ``[0, 0, 0, 1]``.
+    """
+    A = np.asarray(T, dtype=float)
+    if A.shape != (4, 4):
+        raise ConfigError(field, f"expected a 4×4 transform, got shape {A.shape}")
+    if not np.all(np.isfinite(A)):
+        raise ConfigError(field, "transform has NaN or infinite entries")
+    R = A[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > tol or np.linalg.det(R) < 0:
+        raise ConfigError(field, "rotation block is not a proper rotation (orthonormal, det +1)")
+    if np.abs(A[3] - (0.0, 0.0, 0.0, 1.0)).max() > tol:
+        raise ConfigError(field, f"last row must be [0, 0, 0, 1], got {A[3].tolist()}")
+    return A
+
+
 def invert(T: ArrayLike) -> Transform:
     """Inverse of ``(..., 4, 4)`` rigid transforms without a general matrix inverse."""
     T = np.asarray(T, dtype=float)

@@ -226,3 +226,80 @@ def test_planner_config_rejects_bad_values() -> None:
         PlannerConfig(ik_method="newton")
     with pytest.raises(ConfigError, match="approach_distance"):
         PlannerConfig(approach_distance=-1.0)
+
+
+def test_bad_object_poses_are_refused_with_the_field_named() -> None:
+    from graspkit.errors import ConfigError
+
+    robot = _robot("aerial_dual_arm_4dof")
+    bad = [
+        pose_from_xyz_rpy((0.1, 0.0, np.nan, 0.0, 0.0, 0.0)),
+        np.diag([2.0, 2.0, 2.0, 1.0]),  # scaled rotation
+        np.diag([1.0, -1.0, 1.0, 1.0]),  # mirror
+        np.eye(3),
+    ]
+    for T in bad:
+        with pytest.raises(ConfigError, match="T_body_object"):
+            plan_grasps(robot, _db("crawler"), T, robot.home, scene=_scene("aerial_dual_arm_4dof", "crawler"))
+    with pytest.raises(ConfigError, match="T_body_object"):
+        _plan().update(bad[0], robot.home)
+
+
+def test_a_database_without_object_mass_is_a_database_error() -> None:
+    from graspkit.errors import DatabaseError
+
+    db = _db("crawler")
+    meta = {k: v for k, v in db.meta.items() if k != "mass"}
+    stripped = GraspDatabase(meta, db.columns)
+    robot = _robot("aerial_dual_arm_4dof")
+    with pytest.raises(DatabaseError, match="mass"):
+        plan_grasps(robot, stripped, pose_from_xyz_rpy(CRAWLER_POSE), robot.home, scene=_scene("aerial_dual_arm_4dof", "crawler"))
+
+
+def test_the_task_metric_follows_the_gravity_direction() -> None:
+    """Same grasps, gravity along body x instead of −z: the task wrench set turns, the ranking's
+    task values change while ε (pose independent) does not."""
+    plan = _plan()
+    tilted = plan.update(plan.T_body_object, plan.q_current, top=10, gravity_body=(-9.81, 0.0, 0.0))
+    same = {g.key: g for g in plan.grasps[:10]}
+    changed = 0
+    for g in tilted.grasps:
+        ref = same[g.key]
+        assert g.ferrari_canny == pytest.approx(ref.ferrari_canny, rel=1e-9)
+        changed += not np.isclose(g.task, ref.task, rtol=1e-6)
+    assert tilted.grasps and changed > 0
+    assert tilted.config.gravity_body == (-9.81, 0.0, 0.0)
+
+
+def test_update_gives_the_previous_best_a_hysteresis_bonus() -> None:
+    plan = _plan()
+    first, second = plan.grasps[0], plan.grasps[1]
+    same = plan.update(plan.T_body_object, plan.q_current, top=10)
+    bonus = {g.key: g.cost for g in same.grasps}
+    assert bonus[first.key] == pytest.approx(first.cost - plan.config.hysteresis, abs=1e-9)
+    assert bonus[second.key] == pytest.approx(second.cost, abs=1e-9)
+
+
+def test_dual_grasp_arms_do_not_collide_with_each_other_by_an_independent_check() -> None:
+    plan = _plan()
+    robot = _robot("aerial_dual_arm_4dof")
+    urdf = _urdf("aerial_dual_arm_4dof")
+    for grasp in plan.grasps[:3]:
+        for phase in ("q_approach", "q_grasp"):
+            q = robot.home.copy()
+            for arm, g in grasp.arms.items():
+                q = robot.set_aperture(robot.with_arm(q, arm, getattr(g, phase)), arm, g.width + 0.01)
+            urdf.update_cfg({j: q[robot.model.joints[robot.joint_id(j)].idx_q] for j in urdf.actuated_joint_names})
+            scene = urdf.collision_scene
+            parents = scene.graph.transforms.parents
+            sides: dict[str, list] = {"left": [], "right": []}
+            for node in scene.graph.nodes_geometry:
+                T, name = scene.graph[node]
+                side = parents[node].split("_")[0]
+                if side in sides:
+                    g = scene.geometry[name]
+                    sides[side].append(fcl.CollisionObject(_bvh(g.vertices, g.faces), fcl.Transform(T[:3, :3], T[:3, 3])))
+            assert sides["left"] and sides["right"]
+            for a in sides["left"]:
+                for b in sides["right"]:
+                    assert fcl.collide(a, b, fcl.CollisionRequest(), fcl.CollisionResult()) == 0
