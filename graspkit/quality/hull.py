@@ -15,8 +15,8 @@ For each grasp (``M`` wrenches in 6-D) the compiled kernel
 The same machinery certifies every facet (the full hull, for the volume) or the facets hit by
 the rays of a task wrench set (the task metric). ``norm="linf"`` uses the support function of the
 Minkowski sum ``⊕_i conv({0} ∪ W_i)`` instead of building its ``(P + 1)^k`` points. Any detected
-inconsistency (a facet plane on the wrong side of the interior point, a ridge walk that does not
-close, an exhausted workspace) sends that grasp to scipy's Qhull (:mod:`graspkit.quality.qhull`).
+inconsistency (a facet plane on the wrong side of the interior point, a horizon 3-face met only
+once, an exhausted workspace) sends that grasp to scipy's Qhull (:mod:`graspkit.quality.qhull`).
 """
 
 from __future__ import annotations
