@@ -174,6 +174,10 @@ def _basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
     return u, np.cross(d, u)
 
 
+#: Most rays one grid may have (~1 GB of origins and directions): about 0.03 mm on the crawler.
+MAX_RAYS = 5e7
+
+
 def ray_grid(mesh: ObjectMesh, resolution: float,
              directions: ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
     """Parallel rays covering the object, one per grid line, for each direction.
@@ -195,6 +199,15 @@ def ray_grid(mesh: ObjectMesh, resolution: float,
         raise ConfigError("resolution", f"must be a positive grid spacing in metres, got {resolution}")
     dirs_in = np.eye(3) if directions is None else np.asarray(directions, dtype=np.float64).reshape(-1, 3)
     v = np.asarray(mesh.vertices)
+    # refuse before allocating: a grid finer than the mesh can use would exhaust memory
+    widest = float(np.linalg.norm(mesh.extents))
+    estimate = len(dirs_in) * (widest / resolution + 1.0) ** 2
+    if estimate > MAX_RAYS:
+        raise ConfigError(
+            "resolution",
+            f"{resolution:g} m over a {widest:.3g} m object needs ~{estimate:.3g} rays "
+            f"(limit {MAX_RAYS:.0e}); use a coarser grid",
+        )
     margin = _MARGIN * float(np.max(mesh.extents)) + resolution
     origins, dirs = [], []
     for d in dirs_in:

@@ -336,3 +336,11 @@ def test_pairing_matches_a_brute_force_loop_over_rays(folds_per_ray, seed) -> No
            for r, (a, b), w in zip(c.ray_index, c.folds, c.width)}
     assert got == expected
     assert c.stats.pairs_total == sum(k * (k + 1) // 2 for k in folds_per_ray)
+
+
+def test_a_grid_too_fine_to_allocate_is_refused_naming_resolution() -> None:
+    from graspkit.errors import ConfigError
+    from graspkit.mesh import load_mesh
+
+    with pytest.raises(ConfigError, match="resolution"):
+        generate_contacts(load_mesh("crawler"), 1e-9)
