@@ -242,3 +242,22 @@ def test_demo_command_writes_the_plot_record_and_replay(capsys, tmp_path):
     assert "success" in out and "planned" in out
     for name in ("joints.png", "episodes.npz", "replay.html"):
         assert (tmp_path / name).stat().st_size > 1000
+
+
+def test_the_pre_catch_path_reaches_the_approach_joints_without_touching_anything():
+    from graspkit.servo import ServoConfig, pre_catch_path
+
+    robot, db, scenes, plan = _setup()
+    scene = scenes[0]
+    target = GraspTarget.from_plan(plan)
+    T = plan.T_body_object
+    path = pre_catch_path(robot, robot.home, target, scene, T, ServoConfig())
+    assert path is not None
+    for k, arm in enumerate(target.arms):
+        np.testing.assert_allclose(path[-1][robot.arm_q_indices(arm)], target.q_approach[k])
+    # checked 4x finer than the path was made with: collision free all along
+    start = np.vstack([robot.home[None], path[:-1]])
+    s = np.linspace(0.0, 1.0, 25)[:, None, None]
+    dense = (start[None] + s * (path - start)[None]).reshape(-1, robot.nq)
+    assert not scene.in_collision_batch(dense, T).any()
+    assert robot.within_limits(dense)
