@@ -29,11 +29,28 @@ def _top(module: str) -> str:
 
 
 def _imports(path: Path) -> set[str]:
+    """Every graspkit module ``path`` imports, relative imports and ``from graspkit import X``
+    (a submodule, or a lazily re-exported name mapped to its module) included."""
+    import graspkit
+
     tree = ast.parse(path.read_text())
+    package = ["graspkit", *path.relative_to(PACKAGE).parts[:-1]]
     found: set[str] = set()
     for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            found.add(node.module)
+        if isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parent = package[: len(package) - node.level + 1]
+                base = ".".join([*parent, base] if base else parent)
+            if base == "graspkit":
+                for alias in node.names:
+                    lazy = graspkit._LAZY.get(alias.name)
+                    if lazy is not None:
+                        found.add(lazy)
+                    elif (PACKAGE / alias.name).exists() or (PACKAGE / f"{alias.name}.py").exists():
+                        found.add(f"graspkit.{alias.name}")
+            else:
+                found.add(base)
         elif isinstance(node, ast.Import):
             found.update(alias.name for alias in node.names)
     return {m for m in found if m.startswith("graspkit.")}
