@@ -15,6 +15,7 @@ a lock only to swap references, never while a check runs, so the servo never wai
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -27,6 +28,8 @@ from graspkit.errors import ConfigError
 from graspkit.planner import GraspPlan, PlannedGrasp
 from graspkit.servo import GraspTarget
 from graspkit.typed import FloatArray, Transform
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -236,7 +239,8 @@ class FallbackMonitor:
         with self._lock:
             if self._frozen:
                 return None
-            self.last_update = updated or alone
+            # a plan with no grasps is falsy (len 0) but is still the newest answer
+            self.last_update = updated if updated is not None else alone
             self._failures = failures
             if ok and alone is not None:
                 self._grasp = next(g for g in alone.grasps if g.key == key)
@@ -314,6 +318,7 @@ class FallbackMonitor:
                 self.check(t=start)
             except Exception as exc:  # a failed check must not kill the monitor silently
                 self.errors.append(exc)
+                _log.warning("fallback check failed (%d so far): %r", len(self.errors), exc)
             self._stop.wait(max(self.config.period - (self._clock() - start), 0.0))
 
     def __enter__(self) -> FallbackMonitor:
