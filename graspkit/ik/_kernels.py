@@ -37,29 +37,44 @@ def pack_config(config, slack: float) -> np.ndarray:  # type: ignore[no-untyped-
 def _mat3(A, B):  # pragma: no cover
     # hand-written 3×3 product: numba's @ goes through BLAS, ~1 µs of call overhead each
     C = np.empty((3, 3))
+    _mat3_into(A, B, C)
+    return C
+
+
+@njit(cache=True)
+def _mat3_into(A, B, C):  # pragma: no cover
     for r in range(3):
         for c in range(3):
             C[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
-    return C
 
 
 @njit(cache=True)
 def fk(q, jA, jB, jC, jp0, jaxis, jrev, jqi, jcol, R_tcp, p_tcp, dof, R_out, p_out, J_out):  # pragma: no cover
     """TCP rotation, position and LOCAL_WORLD_ALIGNED Jacobian (6, dof) of one configuration."""
-    R = np.eye(3)
-    p = np.zeros(3)
+    nj = jA.shape[0]
+    _fk_ws(q, jA, jB, jC, jp0, jaxis, jrev, jqi, jcol, R_tcp, p_tcp, dof, R_out, p_out, J_out,
+           np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.zeros((nj, 3)), np.zeros((nj, 3)))
+
+
+@njit(cache=True)
+def _fk_ws(q, jA, jB, jC, jp0, jaxis, jrev, jqi, jcol, R_tcp, p_tcp, dof, R_out, p_out, J_out,
+           R, Rn, local, p, zs, os):  # pragma: no cover
+    """:func:`fk` with caller-owned scratch (``R, Rn, local (3, 3)``, ``p (3,)``, ``zs, os
+    (nj, 3)``): the solve loops call it thousands of times, and each small allocation costs
+    about as much as the arithmetic."""
+    for r in range(3):
+        for c in range(3):
+            R[r, c] = 1.0 if r == c else 0.0
+        p[r] = 0.0
     nj = jA.shape[0]
     for k in range(dof):
         for r in range(6):
             J_out[r, k] = 0.0
-    zs = np.zeros((nj, 3))
-    os = np.zeros((nj, 3))
     for j in range(nj):
         # p += R p0
         for r in range(3):
             p[r] += R[r, 0] * jp0[j, 0] + R[r, 1] * jp0[j, 1] + R[r, 2] * jp0[j, 2]
         th = q[jqi[j]]
-        local = np.empty((3, 3))
         if jrev[j]:
             s = math.sin(th)
             c1 = 1.0 - math.cos(th)
@@ -76,16 +91,16 @@ def fk(q, jA, jB, jC, jp0, jaxis, jrev, jqi, jcol, R_tcp, p_tcp, dof, R_out, p_o
                 zs[j, r] = ax
             for r in range(3):
                 p[r] += (R[r, 0] * zs[j, 0] + R[r, 1] * zs[j, 1] + R[r, 2] * zs[j, 2]) * th
-        R = _mat3(R, local)
+        _mat3_into(R, local, Rn)
+        for r in range(3):
+            for c in range(3):
+                R[r, c] = Rn[r, c]
         for r in range(3):
             zs[j, r] = R[r, 0] * jaxis[j, 0] + R[r, 1] * jaxis[j, 1] + R[r, 2] * jaxis[j, 2]
             os[j, r] = p[r]
     for r in range(3):
         p_out[r] = p[r] + R[r, 0] * p_tcp[0] + R[r, 1] * p_tcp[1] + R[r, 2] * p_tcp[2]
-    Rt = _mat3(R, R_tcp)
-    for r in range(3):
-        for c in range(3):
-            R_out[r, c] = Rt[r, c]
+    _mat3_into(R, R_tcp, R_out)
     for j in range(nj):
         col = jcol[j]
         if col < 0:
@@ -143,12 +158,19 @@ def log3(R, out):  # pragma: no cover
 @njit(cache=True)
 def residual(R, p, J, Tt, B, sw, mode, axis, npos, slack_row, slack, e, Jw):  # pragma: no cover
     """Task error e (m,), weighted Jacobian Jw (m, dof); returns (position_error, orientation_error)."""
-    v = np.empty(6)
+    return _residual_ws(R, p, J, Tt, B, sw, mode, axis, npos, slack_row, slack, e, Jw, np.empty(6), np.empty(3),
+                        np.empty((3, 3)))
+
+
+@njit(cache=True)
+def _residual_ws(R, p, J, Tt, B, sw, mode, axis, npos, slack_row, slack, e, Jw, v, w, M):  # pragma: no cover
+    """:func:`residual` with caller-owned scratch ``v (6,)``, ``w (3,)``, ``M (3, 3)``."""
     for r in range(3):
         v[r] = Tt[r, 3] - p[r]
-    w = np.zeros(3)
+    for r in range(3):
+        w[r] = 0.0
     if mode == 0:
-        M = np.empty((3, 3))  # Rt Rᵀ
+        # M = Rt Rᵀ
         for r in range(3):
             for c in range(3):
                 M[r, c] = Tt[r, 0] * R[c, 0] + Tt[r, 1] * R[c, 1] + Tt[r, 2] * R[c, 2]
@@ -200,7 +222,16 @@ def residual(R, p, J, Tt, B, sw, mode, axis, npos, slack_row, slack, e, Jw):  # 
 def _cholesky_solve(A, b, x):  # pragma: no cover
     """Solve A x = b for SPD A in place of a copy; returns Π diag(L) (0 if not SPD)."""
     k = A.shape[0]
-    L = np.zeros((k, k))
+    return _cholesky_ws(A, b, x, np.zeros((k, k)), np.empty(k))
+
+
+@njit(cache=True)
+def _cholesky_ws(A, b, x, L, y):  # pragma: no cover
+    """:func:`_cholesky_solve` with caller-owned scratch ``L (k, k)`` (zeroed here), ``y (k,)``."""
+    k = A.shape[0]
+    for i in range(k):
+        for j in range(k):
+            L[i, j] = 0.0
     prod = 1.0
     for i in range(k):
         for j in range(i + 1):
@@ -214,7 +245,6 @@ def _cholesky_solve(A, b, x):  # pragma: no cover
                 prod *= L[i, i]
             else:
                 L[i, j] = s / L[j, j]
-    y = np.empty(k)
     for i in range(k):
         s = b[i]
         for t in range(i):
@@ -232,10 +262,18 @@ def _cholesky_solve(A, b, x):  # pragma: no cover
 def damped_solve(Jw, ew, cfg, dq):  # pragma: no cover
     """The damped least-squares step with the manipulability/error damping schedule."""
     m, n = Jw.shape
+    k = m if m <= n else n
+    _damped_ws(Jw, ew, cfg, dq, np.empty((k, k)), np.empty(k), np.empty((k, k)), np.empty(k), np.empty((k, k)),
+               np.empty(k))
+
+
+@njit(cache=True)
+def _damped_ws(Jw, ew, cfg, dq, G, rhs, A, x, L, y):  # pragma: no cover
+    """:func:`damped_solve` with caller-owned scratch (``G, A, L (k, k)``, ``rhs, x, y (k,)``
+    with k = min(m, n))."""
+    m, n = Jw.shape
     rows = m <= n
     k = m if rows else n
-    G = np.empty((k, k))
-    rhs = np.empty(k)
     if rows:
         for i in range(m):
             for j in range(m):
@@ -260,11 +298,12 @@ def damped_solve(Jw, ew, cfg, dq):  # pragma: no cover
         mean_eig += G[i, i]
     mean_eig /= k
     lam2 = cfg[DMIN] * cfg[DMIN]
-    A = G.copy()
     for i in range(k):
+        for j in range(k):
+            A[i, j] = G[i, j]
         A[i, i] += lam2
-    x = np.zeros(k)
-    prod = _cholesky_solve(A, rhs, x)
+        x[i] = 0.0
+    prod = _cholesky_ws(A, rhs, x, L, y)
     w = prod / mean_eig ** (k / 2.0) if prod > 0.0 and mean_eig > 0.0 else 0.0
     w0 = cfg[W0]
     if w < w0:
@@ -275,10 +314,11 @@ def damped_solve(Jw, ew, cfg, dq):  # pragma: no cover
                 ee += ew[i] * ew[i]
             fade = min(1.0, ee / (cfg[EREF] * cfg[EREF]))
         lam2 = lam2 + cfg[DMAX] * cfg[DMAX] * (1.0 - w / w0) ** 2 * fade
-        A = G.copy()
         for i in range(k):
+            for j in range(k):
+                A[i, j] = G[i, j]
             A[i, i] += max(lam2, 1e-12)
-        _cholesky_solve(A, rhs, x)
+        _cholesky_ws(A, rhs, x, L, y)
     if rows:
         for c in range(n):
             s = 0.0
@@ -293,29 +333,43 @@ def damped_solve(Jw, ew, cfg, dq):  # pragma: no cover
 @njit(cache=True)
 def limited_step(q_arm, dq, lower, upper, Jw, ew, cfg, out):  # pragma: no cover
     """Clamping loop at the limits, step cap and gain: writes the new arm joints to ``out``."""
+    m, n = Jw.shape
+    k = m if m <= n else n
+    _limited_ws(q_arm, dq, lower, upper, Jw, ew, cfg, out, np.empty(n, dtype=np.bool_), np.empty(n), np.empty(m),
+                np.empty((m, n)), np.empty((k, k)), np.empty(k), np.empty((k, k)), np.empty(k), np.empty((k, k)),
+                np.empty(k))
+
+
+@njit(cache=True)
+def _limited_ws(q_arm, dq, lower, upper, Jw, ew, cfg, out, mask, dq_out, e2, J2, G, rhs, A, x, L, y):  # pragma: no cover
+    """:func:`limited_step` with caller-owned scratch (``mask, dq_out (n,)``, ``e2 (m,)``,
+    ``J2 (m, n)`` and the :func:`_damped_ws` scratch)."""
     n = q_arm.shape[0]
     m = ew.shape[0]
     hit = False
-    mask = np.zeros(n, dtype=np.bool_)
+    for c in range(n):
+        mask[c] = False
     for c in range(n):
         v = q_arm[c] + dq[c]
         if v < lower[c] or v > upper[c]:
             mask[c] = True
             hit = True
     if hit:
-        dq_out = np.zeros(n)
         for c in range(n):
+            dq_out[c] = 0.0
             if mask[c]:
                 v = min(max(q_arm[c] + dq[c], lower[c]), upper[c])
                 dq_out[c] = v - q_arm[c]
-        e2 = ew.copy()
-        J2 = Jw.copy()
+        for r in range(m):
+            e2[r] = ew[r]
+            for c in range(n):
+                J2[r, c] = Jw[r, c]
         for r in range(m):
             for c in range(n):
                 if mask[c]:
                     e2[r] -= Jw[r, c] * dq_out[c]
                     J2[r, c] = 0.0
-        damped_solve(J2, e2, cfg, dq)
+        _damped_ws(J2, e2, cfg, dq, G, rhs, A, x, L, y)
         for c in range(n):
             if mask[c]:
                 dq[c] = dq_out[c]
@@ -350,6 +404,16 @@ def solve_batch(Q, starts, Tt, B, sw, mode, axis, npos, slack_row, cfg, max_iter
     ew = np.empty(m)
     dq = np.empty(dof)
     nxt = np.empty(dof)
+    q_arm = np.empty(dof)
+    # scratch of the inner kernels, allocated once per batch (see _fk_ws)
+    nj = jA.shape[0]
+    f_R, f_Rn, f_local, f_p = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    f_zs, f_os = np.zeros((nj, 3)), np.zeros((nj, 3))
+    r_v, r_w, r_M = np.empty(6), np.empty(3), np.empty((3, 3))
+    k = m if m <= dof else dof
+    d_G, d_rhs, d_A, d_x, d_L, d_y = (np.empty((k, k)), np.empty(k), np.empty((k, k)), np.empty(k),
+                                      np.empty((k, k)), np.empty(k))
+    l_mask, l_dq, l_e, l_J = np.empty(dof, dtype=np.bool_), np.empty(dof), np.empty(m), np.empty((m, dof))
     tp, tr = cfg[TOL_P], cfg[TOL_R]
     stall = int(cfg[STALL])
     for i in range(N):
@@ -363,8 +427,10 @@ def solve_batch(Q, starts, Tt, B, sw, mode, axis, npos, slack_row, cfg, max_iter
             since = 0
             done = False
             for it in range(max_iters + 1):
-                fk(q, jA, jB, jC, jp0, jaxis, jrev, jqi, jcol, R_tcp, p_tcp, dof, R, p, J)
-                pe, re = residual(R, p, J, Tt[i], B[i], sw, mode, axis, npos, slack_row, cfg[SLACK], e, Jw)
+                _fk_ws(q, jA, jB, jC, jp0, jaxis, jrev, jqi, jcol, R_tcp, p_tcp, dof, R, p, J,
+                       f_R, f_Rn, f_local, f_p, f_zs, f_os)
+                pe, re = _residual_ws(R, p, J, Tt[i], B[i], sw, mode, axis, npos, slack_row, cfg[SLACK], e, Jw,
+                                      r_v, r_w, r_M)
                 cost = pe / tp + re / tr
                 converged = pe <= tp and re <= tr
                 # keep the best configuration; a converged one always wins (a lower score can
@@ -388,11 +454,11 @@ def solve_batch(Q, starts, Tt, B, sw, mode, axis, npos, slack_row, cfg, max_iter
                         break
                 for r in range(m):
                     ew[r] = e[r] * sw[r]
-                damped_solve(Jw, ew, cfg, dq)
-                q_arm = np.empty(dof)
+                _damped_ws(Jw, ew, cfg, dq, d_G, d_rhs, d_A, d_x, d_L, d_y)
                 for c in range(dof):
                     q_arm[c] = q[arm_qi[c]]
-                limited_step(q_arm, dq, lower, upper, Jw, ew, cfg, nxt)
+                _limited_ws(q_arm, dq, lower, upper, Jw, ew, cfg, nxt, l_mask, l_dq, l_e, l_J,
+                            d_G, d_rhs, d_A, d_x, d_L, d_y)
                 for c in range(dof):
                     q[arm_qi[c]] = nxt[c]
                 total += 1
