@@ -22,12 +22,11 @@ sys.path.insert(0, str(ROOT))
 
 #: name -> (``graspkit view`` arguments, (width, height) [px]).
 PICTURES: dict[str, tuple[list[str], tuple[int, int]]] = {
-    # the planner's best dual grasp of the crawler mock-up (centred below the 6-DoF arms), robot at
-    # its IK solution; the 4-DoF arms find no IK solution for the crawler's candidates today
+    # the planner's best dual grasp of the crawler mock-up by the 4-DoF robot (the arms the paper
+    # flew), at the default pose of `graspkit plan`, robot at its IK solution
     "viz_dual_grasp_crawler": (
-        ["view", "crawler", "--robot", "aerial_dual_arm_6dof", "--plan", "--object-pose", "0.2", "-0.084",
-         "-0.393", "0", "0", "0", "--top", "0", "--no-contacts", "--camera", "0.95", "-0.55", "-0.05",
-         "0.15", "0", "-0.3"],
+        ["view", "crawler", "--plan", "--object-pose", "0.1", "0", "-0.55", "0", "0", "0", "--top", "0",
+         "--no-contacts", "--camera", "0.95", "-0.65", "-0.2", "0.05", "0", "-0.35"],
         (1000, 700),
     ),
     # a dual grasp of the cylinder by the 4-DoF robot
