@@ -151,7 +151,7 @@ class FallbackMonitor:
         self._current = GraspTarget.from_plan(plan, grasp)
         self._grasp = grasp
         self._lock = threading.Lock()
-        self._inputs: tuple[float, Transform, FloatArray] | None = None
+        self._inputs: tuple[float, Transform, FloatArray, FloatArray | None] | None = None
         self._events: list[SwitchEvent] = []
         self._checks: list[CheckResult] = []
         self._failures = 0
@@ -190,9 +190,14 @@ class FallbackMonitor:
 
     # --- inputs ----------------------------------------------------------------------------------
 
-    def publish(self, t: float, T_body_object: Transform, q: Any) -> None:
-        """Post the latest estimate and joints (the loop calls it every tick; never blocks long)."""
-        inputs = (float(t), np.array(T_body_object, dtype=float), np.array(q, dtype=float))
+    def publish(self, t: float, T_body_object: Transform, q: Any, gravity_body: Any | None = None) -> None:
+        """Post the latest estimate and joints (the loop calls it every tick; never blocks long).
+
+        ``gravity_body`` (the gravity in the tilted body frame [m/s²]) turns the task metric of
+        the re-ranking with the UAV's attitude; ``None`` keeps the plan's.
+        """
+        g = None if gravity_body is None else np.array(gravity_body, dtype=float)
+        inputs = (float(t), np.array(T_body_object, dtype=float), np.array(q, dtype=float), g)
         with self._lock:
             self._inputs = inputs
 
@@ -202,7 +207,10 @@ class FallbackMonitor:
 
     # --- checking --------------------------------------------------------------------------------
 
-    def check(self, t: float | None = None, T_body_object: Transform | None = None, q: Any = None) -> CheckResult | None:
+    def check(
+        self, t: float | None = None, T_body_object: Transform | None = None, q: Any = None,
+        gravity_body: Any | None = None,
+    ) -> CheckResult | None:
         """Re-check the current grasp once; switch if it failed ``confirm`` times in a row.
 
         Inputs default to the last :meth:`publish`; returns None when there is nothing to check
@@ -213,7 +221,7 @@ class FallbackMonitor:
                 inputs = self._inputs
             if inputs is None:
                 return None
-            t0, T_body_object, q = inputs
+            t0, T_body_object, q, gravity_body = inputs
             t = t0 if t is None else t
         if self._frozen:
             return None
@@ -224,7 +232,7 @@ class FallbackMonitor:
         key = self._current.key
         # is the current grasp still feasible? re-check only its own two candidates (cheap)
         mine = self._restricted(key, None)
-        alone = mine.update(T_body_object, q) if mine is not None else None
+        alone = mine.update(T_body_object, q, gravity_body=gravity_body) if mine is not None else None
         ok = alone is not None and any(g.key == key for g in alone.grasps)
         updated = None
         with self._lock:
@@ -233,7 +241,7 @@ class FallbackMonitor:
         if due:
             # look for the next best among the plan's top feasible grasps per arm
             wide = self._restricted(None, self.config.top)
-            updated = wide.update(T_body_object, q) if wide is not None else None
+            updated = wide.update(T_body_object, q, gravity_body=gravity_body) if wide is not None else None
         seconds = time.perf_counter() - start
         event = None
         with self._lock:

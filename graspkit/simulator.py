@@ -34,6 +34,7 @@ from graspkit.typed import FloatArray, Transform
 
 #: mission machine states in which the servo drives the arms toward the grasp
 _PLANNER_SERVOING = ("approaching", "grasping")
+_GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])  # [m/s²]
 
 
 # --- estimate sources -------------------------------------------------------------------------------
@@ -441,7 +442,8 @@ def run_episode(
         home = bool(mission.arms_should_home(t))
 
         if monitor is not None and estimate is not None:
-            monitor.publish(t, estimate, q)
+            # the task metric re-ranks with the weight along the tilted body's gravity
+            monitor.publish(t, estimate, q, gravity_body=T_wb[:3, :3].T @ _GRAVITY_WORLD)
             if t + 1e-12 >= next_check and state.phase in (Phase.APPROACH, Phase.CLOSE_IN):
                 next_check = t + config.check_period
                 result = monitor.check(t)
