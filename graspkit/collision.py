@@ -79,8 +79,14 @@ def _boxes_apart(ca, Ra, ha, cb, Rb, hb, R, AR, t):  # pragma: no cover
 
 
 @njit(cache=True)
-def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, margin, out):  # pragma: no cover
-    """Writes to ``out`` which of ``pairs`` have bounding volumes within ``margin`` (see ``_near``)."""
+def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, ext, rsum, margin, out):  # pragma: no cover
+    """Writes to ``out`` which of ``pairs`` have bounding volumes within ``margin`` (see ``_broad``).
+
+    ``ext``, ``rsum`` (G, 3): world axis-aligned half extents of each box and the row sums of
+    |R|, so that ``ext_a + margin·rsum_a`` bounds box a grown by ``margin``: a pair whose
+    axis-aligned boxes are apart on one axis cannot pass the oriented-box test below, and
+    this six-comparison test removes most pairs before it.
+    """
     grown = np.empty(3)
     R = np.empty((3, 3))
     AR = np.empty((3, 3))
@@ -91,6 +97,11 @@ def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, margin, out):  
         d0 = centres[a, 0] - centres[b, 0]
         d1 = centres[a, 1] - centres[b, 1]
         d2 = centres[a, 2] - centres[b, 2]
+        if (abs(d0) > ext[a, 0] + margin * rsum[a, 0] + ext[b, 0] + 1e-9
+                or abs(d1) > ext[a, 1] + margin * rsum[a, 1] + ext[b, 1] + 1e-9
+                or abs(d2) > ext[a, 2] + margin * rsum[a, 2] + ext[b, 2] + 1e-9):
+            out[n] = False
+            continue
         if math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a] - radius[b] > margin:
             out[n] = False
             continue
@@ -140,15 +151,23 @@ def _tree_fk(q, parent, qi, rev, A, B, C, p0, axis, H):  # pragma: no cover
 
 
 @njit(cache=True)
-def _world_boxes(H, T, gjoint, is_object, centre, box_R, centres, rotations):  # pragma: no cover
-    """Box centres ``(G, 3)`` and rotations ``(G, 3, 3)`` in the body frame: each geometry's
-    local box carried by its joint's placement (object pieces by ``T``)."""
+def _world_boxes(H, T, gjoint, is_object, centre, box_R, half, centres, rotations, ext, rsum):  # pragma: no cover
+    """Box centres ``(G, 3)``, rotations ``(G, 3, 3)``, axis-aligned half extents and |R| row
+    sums ``(G, 3)`` in the body frame: each geometry's local box carried by its joint's
+    placement (object pieces by ``T``)."""
     for g in range(gjoint.shape[0]):
         M = T if is_object[g] else H[gjoint[g]]
         for r in range(3):
             centres[g, r] = M[r, 0] * centre[g, 0] + M[r, 1] * centre[g, 1] + M[r, 2] * centre[g, 2] + M[r, 3]
+            e = 0.0
+            s = 0.0
             for c in range(3):
-                rotations[g, r, c] = M[r, 0] * box_R[g, 0, c] + M[r, 1] * box_R[g, 1, c] + M[r, 2] * box_R[g, 2, c]
+                v = M[r, 0] * box_R[g, 0, c] + M[r, 1] * box_R[g, 1, c] + M[r, 2] * box_R[g, 2, c]
+                rotations[g, r, c] = v
+                e += abs(v) * half[g, c]
+                s += abs(v)
+            ext[g, r] = e
+            rsum[g, r] = s
 
 
 @njit(cache=True)
@@ -161,14 +180,16 @@ def _broad_batch(Q, T, tree_ok, H_given, parent, qi, rev, A, B, C, p0, axis, gjo
     H = np.empty((parent.shape[0], 4, 4))
     centres = np.empty((G, 3))
     rotations = np.empty((G, 3, 3))
+    ext = np.empty((G, 3))
+    rsum = np.empty((G, 3))
     for i in range(Q.shape[0]):
+        Ti = T[i if T.shape[0] > 1 else 0]
         if tree_ok:
             _tree_fk(Q[i], parent, qi, rev, A, B, C, p0, axis, H)
-            _world_boxes(H, T[i if T.shape[0] > 1 else 0], gjoint, is_object, centre, box_R, centres, rotations)
+            _world_boxes(H, Ti, gjoint, is_object, centre, box_R, half, centres, rotations, ext, rsum)
         else:
-            _world_boxes(H_given[i], T[i if T.shape[0] > 1 else 0], gjoint, is_object, centre, box_R, centres,
-                         rotations)
-        _near_pairs(pairs, pa, pb, centres, rotations, radius, half, margin, near[i])
+            _world_boxes(H_given[i], Ti, gjoint, is_object, centre, box_R, half, centres, rotations, ext, rsum)
+        _near_pairs(pairs, pa, pb, centres, rotations, radius, half, ext, rsum, margin, near[i])
 
 
 # --- results ---------------------------------------------------------------------------------------
@@ -631,6 +652,7 @@ class CollisionScene:
             request.gjk_tolerance = _GJK_TOLERANCE
         # pinocchio stores each pair as (min, max); remember which side is the arm
         self._swap = np.array([a > b for a, b, _ in pairs], dtype=bool)
+        self._swap_list = self._swap.tolist()
         self._pair_a = np.array([a for a, _, _ in pairs], dtype=np.int64)
         self._pair_b = np.array([b for _, b, _ in pairs], dtype=np.int64)
         self._pair_group = np.array([GROUPS.index(g) for _, _, g in pairs], dtype=np.int64)
@@ -884,25 +906,27 @@ class CollisionScene:
         # max_distance (the broad phase lets through about twice the pairs kept)
         kept: list[int] = []
         d_kept: list[float] = []
-        p1: list[FloatArray] = []
-        p2: list[FloatArray] = []
+        pts_a: list[FloatArray] = []
+        pts_b: list[FloatArray] = []
+        swaps = self._swap_list
         for k in sel.tolist():
             res = pin.computeDistance(gm, gd, k)
             dk = res.min_distance
             if dk <= limit:
                 kept.append(k)
                 d_kept.append(dk)
-                p1.append(res.getNearestPoint1())
-                p2.append(res.getNearestPoint2())
+                # pinocchio orders a pair (min index, max index): swap back so that a is the arm
+                if swaps[k]:
+                    pts_a.append(res.getNearestPoint2())
+                    pts_b.append(res.getNearestPoint1())
+                else:
+                    pts_a.append(res.getNearestPoint1())
+                    pts_b.append(res.getNearestPoint2())
         sel = np.array(kept, dtype=np.int64)
         d = np.array(d_kept, dtype=float)
         n = len(sel)
-        P1 = np.array(p1, dtype=float).reshape(n, 3)
-        P2 = np.array(p2, dtype=float).reshape(n, 3)
-        # pinocchio orders a pair (min index, max index): swap back so that a is the arm side
-        swap = self._swap[sel][:, None]
-        pa = np.where(swap, P2, P1)
-        pb = np.where(swap, P1, P2)
+        both = np.array(pts_a + pts_b, dtype=float).reshape(2, n, 3)
+        pa, pb = both[0], both[1]
         gap = pb - pa
         length = np.sqrt(np.einsum("ij,ij->i", gap, gap))
         # the witness points give the normal exactly when apart; coal's normal when touching
