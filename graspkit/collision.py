@@ -50,9 +50,12 @@ DECOMPOSITION_FORMAT = 1
 
 
 @njit(cache=True)
-def _boxes_apart(ca, Ra, ha, cb, Rb, hb, R, AR, t):  # pragma: no cover
-    """Separating-axis test of two oriented boxes (Gottschalk): True if provably disjoint.
-    ``R``, ``AR`` (3, 3) and ``t`` (3,) are scratch buffers (no allocation per pair)."""
+def _boxes_apart(ca, Ra, ha, cb, Rb, hb, margin, R, AR, t):  # pragma: no cover
+    """Separating-axis test of two oriented boxes (Gottschalk): True if some axis of the 15
+    separates them by more than ``margin`` [m], so the boxes are provably farther apart than
+    that. Each axis is tested at its true (unit) length: the gap of the projections along a
+    unit axis is a lower bound on the distance. ``R``, ``AR`` (3, 3) and ``t`` (3,) are scratch
+    buffers (no allocation per pair)."""
     for i in range(3):
         for j in range(3):
             R[i, j] = Ra[0, i] * Rb[0, j] + Ra[1, i] * Rb[1, j] + Ra[2, i] * Rb[2, j]
@@ -60,34 +63,32 @@ def _boxes_apart(ca, Ra, ha, cb, Rb, hb, R, AR, t):  # pragma: no cover
     for i in range(3):
         t[i] = (Ra[0, i] * (cb[0] - ca[0]) + Ra[1, i] * (cb[1] - ca[1]) + Ra[2, i] * (cb[2] - ca[2]))
     for i in range(3):  # axes of a
-        if abs(t[i]) > ha[i] + hb[0] * AR[i, 0] + hb[1] * AR[i, 1] + hb[2] * AR[i, 2]:
+        if abs(t[i]) > ha[i] + hb[0] * AR[i, 0] + hb[1] * AR[i, 1] + hb[2] * AR[i, 2] + margin:
             return True
     for j in range(3):  # axes of b
         rb = hb[j]
         ra = ha[0] * AR[0, j] + ha[1] * AR[1, j] + ha[2] * AR[2, j]
-        if abs(t[0] * R[0, j] + t[1] * R[1, j] + t[2] * R[2, j]) > ra + rb:
+        if abs(t[0] * R[0, j] + t[1] * R[1, j] + t[2] * R[2, j]) > ra + rb + margin:
             return True
-    for i in range(3):  # cross products a_i × b_j
+    for i in range(3):  # cross products a_i × b_j, of length sin∠(a_i, b_j) = √(1 − R_ij²)
         i1, i2 = (i + 1) % 3, (i + 2) % 3
         for j in range(3):
             j1, j2 = (j + 1) % 3, (j + 2) % 3
             ra = ha[i1] * AR[i2, j] + ha[i2] * AR[i1, j]
             rb = hb[j1] * AR[i, j2] + hb[j2] * AR[i, j1]
-            if abs(t[i2] * R[i1, j] - t[i1] * R[i2, j]) > ra + rb:
+            length = math.sqrt(max(1.0 - R[i, j] * R[i, j], 0.0))
+            if abs(t[i2] * R[i1, j] - t[i1] * R[i2, j]) > ra + rb + margin * length:
                 return True
     return False
 
 
 @njit(cache=True)
-def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, ext, rsum, margin, out):  # pragma: no cover
-    """Writes to ``out`` which of ``pairs`` have bounding volumes within ``margin`` (see ``_broad``).
+def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, ext, margin, out):  # pragma: no cover
+    """Writes to ``out`` which of ``pairs`` may come within ``margin`` (see ``_broad``).
 
-    ``ext``, ``rsum`` (G, 3): world axis-aligned half extents of each box and the row sums of
-    |R|, so that ``ext_a + margin·rsum_a`` bounds box a grown by ``margin``: a pair whose
-    axis-aligned boxes are apart on one axis cannot pass the oriented-box test below, and
-    this six-comparison test removes most pairs before it.
+    Three tests, cheapest first, each a lower bound on the distance: the world axis-aligned
+    boxes (``ext`` (G, 3) half extents), the bounding spheres, then the oriented boxes.
     """
-    grown = np.empty(3)
     R = np.empty((3, 3))
     AR = np.empty((3, 3))
     t = np.empty(3)
@@ -97,19 +98,16 @@ def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, ext, rsum, marg
         d0 = centres[a, 0] - centres[b, 0]
         d1 = centres[a, 1] - centres[b, 1]
         d2 = centres[a, 2] - centres[b, 2]
-        if (abs(d0) > ext[a, 0] + margin * rsum[a, 0] + ext[b, 0] + 1e-9
-                or abs(d1) > ext[a, 1] + margin * rsum[a, 1] + ext[b, 1] + 1e-9
-                or abs(d2) > ext[a, 2] + margin * rsum[a, 2] + ext[b, 2] + 1e-9):
+        if (abs(d0) > ext[a, 0] + ext[b, 0] + margin + 1e-9
+                or abs(d1) > ext[a, 1] + ext[b, 1] + margin + 1e-9
+                or abs(d2) > ext[a, 2] + ext[b, 2] + margin + 1e-9):
             out[n] = False
             continue
         if math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a] - radius[b] > margin:
             out[n] = False
             continue
-        # box a grown by the margin contains every point within margin of a: if it misses
-        # box b, the pair is farther apart than margin
-        for c in range(3):
-            grown[c] = half[a, c] + margin
-        out[n] = not _boxes_apart(centres[a], rotations[a], grown, centres[b], rotations[b], half[b], R, AR, t)
+        out[n] = not _boxes_apart(centres[a], rotations[a], half[a], centres[b], rotations[b], half[b], margin,
+                                  R, AR, t)
 
 
 @njit(cache=True)
@@ -151,23 +149,20 @@ def _tree_fk(q, parent, qi, rev, A, B, C, p0, axis, H):  # pragma: no cover
 
 
 @njit(cache=True)
-def _world_boxes(H, T, gjoint, is_object, centre, box_R, half, centres, rotations, ext, rsum):  # pragma: no cover
-    """Box centres ``(G, 3)``, rotations ``(G, 3, 3)``, axis-aligned half extents and |R| row
-    sums ``(G, 3)`` in the body frame: each geometry's local box carried by its joint's
-    placement (object pieces by ``T``)."""
+def _world_boxes(H, T, gjoint, is_object, centre, box_R, half, centres, rotations, ext):  # pragma: no cover
+    """Box centres ``(G, 3)``, rotations ``(G, 3, 3)`` and axis-aligned half extents ``(G, 3)``
+    in the body frame: each geometry's local box carried by its joint's placement (object
+    pieces by ``T``)."""
     for g in range(gjoint.shape[0]):
         M = T if is_object[g] else H[gjoint[g]]
         for r in range(3):
             centres[g, r] = M[r, 0] * centre[g, 0] + M[r, 1] * centre[g, 1] + M[r, 2] * centre[g, 2] + M[r, 3]
             e = 0.0
-            s = 0.0
             for c in range(3):
                 v = M[r, 0] * box_R[g, 0, c] + M[r, 1] * box_R[g, 1, c] + M[r, 2] * box_R[g, 2, c]
                 rotations[g, r, c] = v
                 e += abs(v) * half[g, c]
-                s += abs(v)
             ext[g, r] = e
-            rsum[g, r] = s
 
 
 @njit(cache=True)
@@ -181,15 +176,14 @@ def _broad_batch(Q, T, tree_ok, H_given, parent, qi, rev, A, B, C, p0, axis, gjo
     centres = np.empty((G, 3))
     rotations = np.empty((G, 3, 3))
     ext = np.empty((G, 3))
-    rsum = np.empty((G, 3))
     for i in range(Q.shape[0]):
         Ti = T[i if T.shape[0] > 1 else 0]
         if tree_ok:
             _tree_fk(Q[i], parent, qi, rev, A, B, C, p0, axis, H)
-            _world_boxes(H, Ti, gjoint, is_object, centre, box_R, half, centres, rotations, ext, rsum)
+            _world_boxes(H, Ti, gjoint, is_object, centre, box_R, half, centres, rotations, ext)
         else:
-            _world_boxes(H_given[i], Ti, gjoint, is_object, centre, box_R, half, centres, rotations, ext, rsum)
-        _near_pairs(pairs, pa, pb, centres, rotations, radius, half, ext, rsum, margin, near[i])
+            _world_boxes(H_given[i], Ti, gjoint, is_object, centre, box_R, half, centres, rotations, ext)
+        _near_pairs(pairs, pa, pb, centres, rotations, radius, half, ext, margin, near[i])
 
 
 # --- results ---------------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ clipped to the box so numerical tolerances of the solver never leave the limits.
 
 from __future__ import annotations
 
+import ctypes
 import weakref
 from collections.abc import Sequence
 from typing import Any
@@ -144,7 +145,29 @@ def _solve(P: FloatArray, c: FloatArray, G: FloatArray | None, h: FloatArray | N
         P = sp.csc_matrix(P)
         G = None if G is None else sp.csc_matrix(G)
         return qpsolvers.solve_qp(P, c, G, h, lb=lb, ub=ub, solver=solver, raise_error=False)
+    if solver == "daqp":
+        return _solve_daqp(P, c, G, h, lb, ub)
     return qpsolvers.solve_qp(P, c, G, h, lb=lb, ub=ub, solver=solver)
+
+
+def _solve_daqp(P: FloatArray, c: FloatArray, G: FloatArray | None, h: FloatArray | None,
+                lb: FloatArray, ub: FloatArray) -> FloatArray | None:
+    """The daqp call qpsolvers' ``daqp_solve_problem`` makes (box rows first, then ``G``; same
+    default settings), without its Problem/Solution bookkeeping, which costs about as much as
+    the 6–14 variable solve itself."""
+    import daqp
+
+    n = len(c)
+    m = 0 if G is None else len(G)
+    bupper = np.empty(n + m)
+    blower = np.full(n + m, -1e30)
+    bupper[:n] = ub
+    blower[:n] = lb
+    if m:
+        bupper[n:] = h
+    A = G if m else np.zeros((0, n))
+    x, _, exitflag, _ = daqp.solve(P, c, A, bupper, blower, np.zeros(n + m, dtype=ctypes.c_int))
+    return np.asarray(x) if exitflag > 0 else None
 
 
 def _too_close(scene: Any, q: FloatArray, idx: np.ndarray, x: FloatArray, T_body_object: Any,
