@@ -178,6 +178,108 @@ def test_in_collision_batch_equals_one_call_per_configuration(aerial6, aerial_sc
     np.testing.assert_array_equal(aerial_scene.in_collision_batch(Q), expected)
 
 
+def _brute_force(scene, T_obj):
+    """A fresh copy of the scene's geometry with the object placed at ``T_obj``: every pair,
+    no broad phase."""
+    gm = scene.geometry_model.copy()
+    for i in range(scene.n_robot_geometries, len(gm.geometryObjects)):
+        gm.geometryObjects[i].placement = pin.SE3(T_obj[:3, :3], T_obj[:3, 3])
+    return gm, pin.GeometryData(gm), scene.model.createData()
+
+
+def _random_object_poses(rng, n):
+    from graspkit.transforms import pose_from_xyz_rpy
+
+    return np.array([pose_from_xyz_rpy(np.r_[rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.6, 0.1), rng.uniform(-3, 3, 3)])
+                     for _ in range(n)])
+
+
+def test_in_collision_batch_with_an_object_pose_per_configuration_equals_brute_force_coal(aerial6) -> None:
+    scene = CollisionScene(aerial6, object_pieces=[CUBE * 2, CUBE + 0.05])
+    rng = np.random.default_rng(21)
+    Q = aerial6.random_configurations(40, rng)
+    Ts = _random_object_poses(rng, len(Q))
+    batch = scene.in_collision_batch(Q, Ts)
+    for q, T, got in zip(Q, Ts, batch):
+        gm, gd, data = _brute_force(scene, T)
+        assert got == bool(pin.computeCollisions(scene.model, data, gm, gd, q, True))
+    assert 0 < batch.mean() < 1
+
+
+def test_broad_phase_keeps_every_pair_within_the_query_distance(aerial6) -> None:
+    scene = CollisionScene(aerial6, object_pieces=[CUBE * 2])
+    rng = np.random.default_rng(22)
+    Ts = _random_object_poses(rng, 15)
+    for q, T in zip(aerial6.random_configurations(15, rng), Ts):
+        for margin in (0.0, 0.02, 0.08):
+            every = scene.distances(q, T)  # no max_distance: every pair reaches coal
+            kept = scene.distances(q, T, max_distance=margin)
+            np.testing.assert_array_equal(kept.pair, every.pair[every.distance <= margin])
+            # coal warm-starts GJK/EPA from a pair's previous query: penetration depths agree to
+            # EPA's tolerance, not bitwise
+            np.testing.assert_allclose(kept.distance, every.distance[every.distance <= margin], atol=1e-6)
+            near, d = scene.closer_than(q, margin, T)
+            np.testing.assert_array_equal(near, every.pair[every.distance < margin])
+
+
+def test_compiled_joint_placements_match_pinocchio() -> None:
+    from graspkit.collision import _tree_fk
+
+    for name in ("aerial_dual_arm_4dof", "aerial_dual_arm_6dof", "ur5", "panda"):
+        robot = load_robot(name)
+        scene = CollisionScene(robot)
+        assert scene._tree_ok
+        H = np.empty((robot.model.njoints, 4, 4))
+        data = robot.model.createData()
+        for q in robot.random_configurations(10, 5):
+            _tree_fk(q, *scene._tree, H)
+            pin.forwardKinematics(robot.model, data, q)
+            for j in range(robot.model.njoints):
+                np.testing.assert_allclose(H[j], data.oMi[j].homogeneous, atol=1e-12)
+
+
+def test_distance_jacobian_is_the_derivative_of_the_distances_for_arm_and_finger_joints(aerial6) -> None:
+    scene = CollisionScene(aerial6, object_pieces=[CUBE])
+    rng = np.random.default_rng(23)
+    T_obj = make_transform(translation=[0.15, 0.15, -0.35])
+    # both arms and their prismatic finger joints
+    v = np.concatenate([np.r_[aerial6.arm_v_indices(a), aerial6.finger_q_indices(a)] for a in aerial6.arm_names])
+    checked = 0
+    for q in aerial6.random_configurations(30, rng):
+        d = scene.distances(q, T_obj, max_distance=0.1)
+        sep = d.distance > 2e-3
+        if sep.sum() < 3:
+            continue
+        rows = scene.distance_jacobian(q, d, v)
+        assert rows.shape == (len(d), len(v))
+        h = 1e-6
+        for c, vi in enumerate(v):
+            dq = np.zeros(aerial6.nq)
+            dq[vi] = h  # nq == nv for these joints
+            plus = scene.distances(q + dq, T_obj, pairs=d.pair[sep]).distance
+            minus = scene.distances(q - dq, T_obj, pairs=d.pair[sep]).distance
+            np.testing.assert_allclose(rows[sep, c], (plus - minus) / (2 * h), atol=1e-4)
+        checked += 1
+        if checked == 3:
+            return
+    pytest.fail("too few configurations with separated pairs within 10 cm")
+
+
+def test_the_pinocchio_fallback_without_the_compiled_tree_gives_the_same_answers(aerial6) -> None:
+    fast = CollisionScene(aerial6, object_pieces=[CUBE * 2])
+    slow = CollisionScene(aerial6, object_pieces=[CUBE * 2])
+    slow._tree_ok = False  # the path of robots with multi-coordinate joints
+    rng = np.random.default_rng(24)
+    Q = aerial6.random_configurations(20, rng)
+    T = make_transform(translation=[0.1, 0.0, -0.3])
+    np.testing.assert_array_equal(slow.in_collision_batch(Q, T), fast.in_collision_batch(Q, T))
+    v = np.concatenate([aerial6.arm_v_indices(a) for a in aerial6.arm_names])
+    for q in Q[:5]:
+        d = fast.distances(q, T, max_distance=0.1)
+        np.testing.assert_array_equal(slow.distances(q, T, max_distance=0.1).pair, d.pair)
+        np.testing.assert_allclose(slow.distance_jacobian(q, d, v), fast.distance_jacobian(q, d, v), atol=1e-12)
+
+
 def test_check_names_the_safe_volume_when_an_arm_enters_it(aerial6, aerial_scene) -> None:
     rng = np.random.default_rng(4)
     for q in aerial6.random_configurations(200, rng):

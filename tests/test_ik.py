@@ -271,6 +271,30 @@ def test_qp_solvers_agree_on_one_step(ur5) -> None:
     np.testing.assert_allclose(steps[0], steps[1], atol=2e-3)  # OSQP: first-order tolerance
 
 
+def test_the_direct_daqp_call_returns_what_qpsolvers_returns() -> None:
+    import qpsolvers
+
+    from graspkit.ik.qp import _solve_daqp
+
+    rng = np.random.default_rng(12)
+    infeasible = 0
+    for _ in range(100):
+        n, m = int(rng.integers(4, 15)), int(rng.integers(0, 30))
+        M = rng.normal(size=(n, n))
+        P, c = M @ M.T + 1e-4 * np.eye(n), rng.normal(size=n)
+        G = rng.normal(size=(m, n)) if m else None
+        h = rng.uniform(-0.3, 1.0, m) if m else None
+        lb, ub = -rng.uniform(0.01, 0.2, n), rng.uniform(0.01, 0.2, n)
+        ref = qpsolvers.solve_qp(P, c, G, h, lb=lb, ub=ub, solver="daqp")
+        got = _solve_daqp(P, c, G, h, lb, ub)
+        if ref is None:
+            assert got is None
+            infeasible += 1
+        else:
+            np.testing.assert_array_equal(got, ref)
+    assert infeasible < 100
+
+
 def test_qp_without_active_constraints_is_the_damped_least_squares_step(ur5) -> None:
     cfg = IKConfig(dt=10.0, qp_damping=1e-4)
     q = np.array([0.3, -1.2, 1.4, -0.8, 1.1, 0.4])
