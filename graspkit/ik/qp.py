@@ -137,6 +137,8 @@ def _damper_rows(
 
 def _solve(P: FloatArray, c: FloatArray, G: FloatArray | None, h: FloatArray | None,
            lb: FloatArray, ub: FloatArray, solver: str) -> FloatArray | None:
+    if solver == "daqp":
+        return _solve_daqp(P, c, G, h, lb, ub)
     import qpsolvers
 
     if solver == "osqp":  # OSQP takes sparse matrices; converting here keeps qpsolvers quiet
@@ -145,8 +147,6 @@ def _solve(P: FloatArray, c: FloatArray, G: FloatArray | None, h: FloatArray | N
         P = sp.csc_matrix(P)
         G = None if G is None else sp.csc_matrix(G)
         return qpsolvers.solve_qp(P, c, G, h, lb=lb, ub=ub, solver=solver, raise_error=False)
-    if solver == "daqp":
-        return _solve_daqp(P, c, G, h, lb, ub)
     return qpsolvers.solve_qp(P, c, G, h, lb=lb, ub=ub, solver=solver)
 
 

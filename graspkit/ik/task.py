@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -31,6 +32,9 @@ from graspkit.typed import FloatArray, Transform
 
 MODES = ("pose", "position_axis", "position")
 _AXES = {"approach": 2, "closing": 1, "x": 0, "y": 1, "z": 2}
+_EYE3 = np.eye(3)
+#: validated weights and row bookkeeping per (mode, axis, weights, slack) setting
+_DERIVED: dict[tuple[Any, ...], tuple[Any, ...]] = {}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -66,42 +70,62 @@ class IKTask:
 
     def __post_init__(self) -> None:
         T = np.array(self.T_body_target, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        if T.shape != (4, 4) or not np.isfinite(T).all():
             raise ConfigError("T_body_target", f"expected a finite (4, 4) transform, got shape {T.shape}")
         R = T[:3, :3]
-        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        if np.abs(R.T @ R - _EYE3).max() > 1e-6 or _det3(R) < 0:
             raise ConfigError("T_body_target", "rotation block is not a proper rotation matrix")
         T.setflags(write=False)
         object.__setattr__(self, "T_body_target", T)
+        # everything but the target is usually the same from task to task (the servo builds two
+        # per tick): validate and derive it once per distinct setting
+        try:
+            key = (self.mode, self.axis, self.position_weights, self.orientation_weights, self.approach_slack)
+            derived = _DERIVED.get(key)
+        except TypeError:  # unhashable weights (arrays)
+            key, derived = None, None
+        if derived is None:
+            derived = self._derive()
+            if key is not None:
+                _DERIVED[key] = derived
+        pw, ow, active, sw, npos, slack_row = derived
+        object.__setattr__(self, "position_weights", pw)
+        object.__setattr__(self, "orientation_weights", ow)
+        object.__setattr__(self, "_active", active)
+        object.__setattr__(self, "_sw", sw)
+        object.__setattr__(self, "_npos", npos)
+        B = np.zeros((6, 6))
+        B[:3, :3] = B[3:, 3:] = R.T
+        B = np.ascontiguousarray(B[active])
+        B.setflags(write=False)
+        object.__setattr__(self, "_B", B)
+        object.__setattr__(self, "_slack_row", slack_row)
+
+    def _derive(self) -> tuple[Any, ...]:
+        """Validated weights and the target-independent row bookkeeping of this task's settings."""
         if self.mode not in MODES:
             raise ConfigError("mode", f"expected one of {MODES}, got {self.mode!r}")
         if self.axis not in _AXES:
             raise ConfigError("axis", f"expected one of {sorted(_AXES)}, got {self.axis!r}")
+        weights_of = {}
         for name in ("position_weights", "orientation_weights"):
             w = np.asarray(getattr(self, name), dtype=float)
             if w.shape != (3,) or np.any(w < 0) or not np.all(np.isfinite(w)):
                 raise ConfigError(name, f"expected 3 finite non-negative weights, got {w}")
-            object.__setattr__(self, name, tuple(float(x) for x in w))
+            weights_of[name] = tuple(float(x) for x in w)
         if not (self.approach_slack >= 0 and np.isfinite(self.approach_slack)):
             raise ConfigError("approach_slack", f"must be >= 0 [m], got {self.approach_slack}")
-        prow, rrow = _rows(self)
+        pw, ow = weights_of["position_weights"], weights_of["orientation_weights"]
+        prow, rrow = _rows_of(self.mode, self.axis, pw, ow)
         active = np.concatenate([prow, rrow + 3]).astype(np.int64)
-        weights = np.concatenate([self.position_weights, self.orientation_weights])[active]
+        weights = np.concatenate([pw, ow])[active]
         if active.size == 0:
             raise ConfigError("position_weights", "every weight is zero: the task has no rows")
         sw = np.sqrt(weights)
         active.setflags(write=False)
         sw.setflags(write=False)
-        object.__setattr__(self, "_active", active)
-        object.__setattr__(self, "_sw", sw)
-        object.__setattr__(self, "_npos", len(prow))
-        B = np.zeros((6, 6))
-        B[:3, :3] = B[3:, 3:] = T[:3, :3].T
-        B = np.ascontiguousarray(B[active])
-        B.setflags(write=False)
-        object.__setattr__(self, "_B", B)
         z = np.flatnonzero(active == 2)
-        object.__setattr__(self, "_slack_row", int(z[0]) if z.size else -1)
+        return pw, ow, active, sw, len(prow), int(z[0]) if z.size else -1
 
     @property
     def axis_index(self) -> int:
@@ -136,16 +160,24 @@ class IKTask:
 
 
 def _rows(task: IKTask) -> tuple[np.ndarray, np.ndarray]:
-    pw = np.asarray(task.position_weights)
-    prow = np.flatnonzero(pw > 0)
-    if task.mode == "pose":
-        rrow = np.flatnonzero(np.asarray(task.orientation_weights) > 0)
-    elif task.mode == "position_axis":
-        others = [i for i in range(3) if i != task.axis_index]
-        rrow = np.array([i for i in others if task.orientation_weights[i] > 0], dtype=np.int64)
+    return _rows_of(task.mode, task.axis, task.position_weights, task.orientation_weights)
+
+
+def _rows_of(mode: str, axis: str, position_weights: Any, orientation_weights: Any) -> tuple[np.ndarray, np.ndarray]:
+    prow = np.flatnonzero(np.asarray(position_weights) > 0)
+    if mode == "pose":
+        rrow = np.flatnonzero(np.asarray(orientation_weights) > 0)
+    elif mode == "position_axis":
+        others = [i for i in range(3) if i != _AXES[axis]]
+        rrow = np.array([i for i in others if orientation_weights[i] > 0], dtype=np.int64)
     else:
         rrow = np.zeros(0, dtype=np.int64)
     return prow, rrow
+
+
+def _det3(R: FloatArray) -> float:
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    return float(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g))
 
 
 def default_task(T_body_target: ArrayLike, dof: int, **kwargs: object) -> IKTask:
