@@ -271,6 +271,30 @@ def test_qp_solvers_agree_on_one_step(ur5) -> None:
     np.testing.assert_allclose(steps[0], steps[1], atol=2e-3)  # OSQP: first-order tolerance
 
 
+def test_tasks_with_one_setting_share_its_rows_but_keep_their_own_targets(ur5) -> None:
+    T1, T2 = ur5.tcp_pose("arm", ur5.home), ur5.tcp_pose("arm", ur5.home + 0.3)
+    a = IKTask(T_body_target=T1, mode="position_axis", position_weights=(1, 0, 1), approach_slack=0.01)
+    b = IKTask(T_body_target=T2, mode="position_axis", position_weights=(1.0, 0.0, 1.0), approach_slack=0.01)
+    np.testing.assert_array_equal(a.active_rows, [0, 2, 3, 5])
+    np.testing.assert_array_equal(b.active_rows, a.active_rows)
+    assert a.position_weights == b.position_weights == (1.0, 0.0, 1.0)
+    np.testing.assert_allclose(a._B[:2, :3], T1[:3, :3].T[[0, 2]])
+    np.testing.assert_allclose(b._B[:2, :3], T2[:3, :3].T[[0, 2]])
+    # array weights (unhashable) take the same path and give the same rows
+    c = IKTask(T_body_target=T2, mode="position_axis", position_weights=np.array([1.0, 0.0, 1.0]),
+               approach_slack=0.01)
+    np.testing.assert_array_equal(c.active_rows, a.active_rows)
+    assert c.position_weights == (1.0, 0.0, 1.0)
+    # a bad setting is rejected every time, not only the first
+    for _ in range(2):
+        with pytest.raises(ConfigError):
+            IKTask(T_body_target=T1, mode="position_axis", position_weights=(1, -1, 1))
+    bad = T1.copy()
+    bad[:3, :3] = bad[:3, :3] @ np.diag([1.0, 1.0, -1.0])
+    with pytest.raises(ConfigError):
+        IKTask(T_body_target=bad, mode="position_axis", position_weights=(1, 0, 1), approach_slack=0.01)
+
+
 def test_the_direct_daqp_call_returns_what_qpsolvers_returns() -> None:
     import qpsolvers
 
