@@ -243,7 +243,9 @@ class SeedTable:
         T_targets = np.asarray(T_targets, dtype=float).reshape(-1, 4, 4)
         key = None if axis is None else (axis if axis >= 0 else -1)
         if key not in self._trees:
-            self._trees[key] = cKDTree(self._embed(self.poses, key))
+            # larger leaves than the default 16: the planner's targets lie far from most seeds (the
+            # unreachable ones), where bigger buckets cut the tree walk (exact either way)
+            self._trees[key] = cKDTree(self._embed(self.poses, key), leafsize=64)
         k = max(1, min(k, len(self)))
         _, ind = self._trees[key].query(self._embed(T_targets, key), k=k)
         return np.asarray(ind, dtype=np.int64).reshape(len(T_targets), k)
