@@ -41,7 +41,7 @@ def _mat3(A, B):  # pragma: no cover
     return C
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mat3_into(A, B, C):  # pragma: no cover
     for r in range(3):
         for c in range(3):
@@ -56,7 +56,9 @@ def fk(q, jA, jB, jC, jp0, jaxis, jrev, jqi, jcol, R_tcp, p_tcp, dof, R_out, p_o
            np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.zeros((nj, 3)), np.zeros((nj, 3)))
 
 
-@njit(cache=True)
+# the scratch-taking helpers are inlined into the batch loop (numba IR inlining): a call passes
+# each array as a struct with reference counting, which cost ~25 % of an iteration
+@njit(cache=True, inline="always")
 def _fk_ws(q, jA, jB, jC, jp0, jaxis, jrev, jqi, jcol, R_tcp, p_tcp, dof, R_out, p_out, J_out,
            R, Rn, local, p, zs, os):  # pragma: no cover
     """:func:`fk` with caller-owned scratch (``R, Rn, local (3, 3)``, ``p (3,)``, ``zs, os
@@ -122,7 +124,7 @@ def _fk_ws(q, jA, jB, jC, jp0, jaxis, jrev, jqi, jcol, R_tcp, p_tcp, dof, R_out,
             J_out[2, col] = z2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def log3(R, out):  # pragma: no cover
     """Rotation vector of a rotation matrix, safe near 0 and π."""
     cos = (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5
@@ -162,7 +164,7 @@ def residual(R, p, J, Tt, B, sw, mode, axis, npos, slack_row, slack, e, Jw):  # 
                         np.empty((3, 3)))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _residual_ws(R, p, J, Tt, B, sw, mode, axis, npos, slack_row, slack, e, Jw, v, w, M):  # pragma: no cover
     """:func:`residual` with caller-owned scratch ``v (6,)``, ``w (3,)``, ``M (3, 3)``."""
     for r in range(3):
@@ -225,7 +227,7 @@ def _cholesky_solve(A, b, x):  # pragma: no cover
     return _cholesky_ws(A, b, x, np.zeros((k, k)), np.empty(k))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _cholesky_ws(A, b, x, L, y):  # pragma: no cover
     """:func:`_cholesky_solve` with caller-owned scratch ``L (k, k)`` (zeroed here), ``y (k,)``."""
     k = A.shape[0]
@@ -267,7 +269,7 @@ def damped_solve(Jw, ew, cfg, dq):  # pragma: no cover
                np.empty(k))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _damped_ws(Jw, ew, cfg, dq, G, rhs, A, x, L, y):  # pragma: no cover
     """:func:`damped_solve` with caller-owned scratch (``G, A, L (k, k)``, ``rhs, x, y (k,)``
     with k = min(m, n))."""
@@ -340,7 +342,7 @@ def limited_step(q_arm, dq, lower, upper, Jw, ew, cfg, out):  # pragma: no cover
                 np.empty(k))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _limited_ws(q_arm, dq, lower, upper, Jw, ew, cfg, out, mask, dq_out, e2, J2, G, rhs, A, x, L, y):  # pragma: no cover
     """:func:`limited_step` with caller-owned scratch (``mask, dq_out (n,)``, ``e2 (m,)``,
     ``J2 (m, n)`` and the :func:`_damped_ws` scratch)."""
