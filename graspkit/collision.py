@@ -49,7 +49,7 @@ _GJK_TOLERANCE = 1e-9
 DECOMPOSITION_FORMAT = 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _boxes_apart(ca, Ra, ha, cb, Rb, hb, margin, R, AR, t):  # pragma: no cover
     """Separating-axis test of two oriented boxes (Gottschalk): True if some axis of the 15
     separates them by more than ``margin`` [m], so the boxes are provably farther apart than
@@ -82,7 +82,7 @@ def _boxes_apart(ca, Ra, ha, cb, Rb, hb, margin, R, AR, t):  # pragma: no cover
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, ext, margin, out):  # pragma: no cover
     """Writes to ``out`` which of ``pairs`` may come within ``margin`` (see ``_broad``).
 
@@ -110,7 +110,7 @@ def _near_pairs(pairs, pa, pb, centres, rotations, radius, half, ext, margin, ou
                                   R, AR, t)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _tree_fk(q, parent, qi, rev, A, B, C, p0, axis, H):  # pragma: no cover
     """World placements ``H (J, 4, 4)`` of every joint of a tree of one-coordinate joints.
 
@@ -148,7 +148,7 @@ def _tree_fk(q, parent, qi, rev, A, B, C, p0, axis, H):  # pragma: no cover
         H[j, 3, 3] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _world_boxes(H, T, gjoint, is_object, centre, box_R, half, centres, rotations, ext):  # pragma: no cover
     """Box centres ``(G, 3)``, rotations ``(G, 3, 3)`` and axis-aligned half extents ``(G, 3)``
     in the body frame: each geometry's local box carried by its joint's placement (object
