@@ -11,7 +11,8 @@ This module and the contact/candidate modules are the only ones that talk to tri
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+import json
+from dataclasses import dataclass, field, replace
 from functools import cached_property, lru_cache
 from pathlib import Path
 
@@ -53,6 +54,8 @@ class ObjectMesh:
         bounds: (2, 3) axis-aligned bounding box, min and max corner [m].
         extents: (3,) bounding box size [m].
         sha256: hex digest of the canonical geometry (see :func:`geometry_sha256`).
+        nominal_mass: the object's real mass [kg] when known (a bundled object's ``object.json``:
+            a hollow print weighs far less than the solid at any plausible density), else ``None``.
     """
 
     name: str
@@ -65,6 +68,7 @@ class ObjectMesh:
     bounds: FloatArray = field(repr=False)
     extents: FloatArray
     sha256: str
+    nominal_mass: float | None = None
 
     def __post_init__(self) -> None:
         v, f = np.shape(self.vertices), np.shape(self.faces)
@@ -79,8 +83,13 @@ class ObjectMesh:
         return trimesh.Trimesh(vertices=np.array(self.vertices), faces=np.array(self.faces),
                                process=False, validate=False)
 
-    def mass(self, density: float = 1000.0) -> float:
-        """Mass [kg] of the solid at uniform ``density`` [kg/m³]."""
+    def mass(self, density: float | None = None) -> float:
+        """Mass [kg]: the nominal mass when known and no ``density`` is given, else the solid's
+        mass at uniform ``density`` [kg/m³] (default 1000)."""
+        if density is None:
+            if self.nominal_mass is not None:
+                return float(self.nominal_mass)
+            density = 1000.0
         if not density > 0:
             raise ConfigError("density", f"must be positive, got {density}")
         return float(self.volume * density)
@@ -217,7 +226,22 @@ def _load_cached(path: Path, _mtime: int, _size: int, scale: float, repair: bool
         raise MeshError(path, f"the file holds no triangle mesh (got {type(loaded).__name__})")
     if scale != 1.0:
         loaded.apply_scale(scale)
-    return mesh_from_trimesh(loaded, name, path=path, repair=repair)
+    mesh = mesh_from_trimesh(loaded, name, path=path, repair=repair)
+    # a bundled object's real mass; a scaled copy is another object, so it keeps none
+    info = path.parent / "object.json"
+    if scale == 1.0 and info.is_file() and path.stem == path.parent.name:
+        mesh = replace(mesh, nominal_mass=_nominal_mass(info))
+    return mesh
+
+
+def _nominal_mass(info: Path) -> float:
+    try:
+        mass = float(json.loads(info.read_text())["mass"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise MeshError(info, f"expected a JSON object with a numeric 'mass' [kg] ({exc})") from None
+    if not (np.isfinite(mass) and mass > 0):
+        raise MeshError(info, f"'mass' must be a positive number of kilograms, got {mass}")
+    return mass
 
 
 __all__ = ["ObjectMesh", "geometry_sha256", "load_mesh", "mesh_from_trimesh"]

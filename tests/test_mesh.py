@@ -197,3 +197,30 @@ def test_object_mesh_with_out_of_range_faces_is_refused() -> None:
     m = load_mesh("box")
     with pytest.raises(ConfigError, match="faces"):
         dataclasses.replace(m, faces=np.asarray(m.faces) + 100)
+
+
+def test_a_bundled_object_carries_its_documented_mass_and_a_scaled_copy_does_not() -> None:
+    import json
+
+    from graspkit.assets import object_dir
+
+    crawler = load_mesh("crawler")
+    documented = json.loads((object_dir("crawler") / "object.json").read_text())["mass"]
+    assert crawler.nominal_mass == documented == crawler.mass()
+    assert crawler.mass(1000.0) == pytest.approx(crawler.volume * 1000.0)
+    scaled = load_mesh("crawler", scale=0.5)
+    assert scaled.nominal_mass is None
+    assert scaled.mass() == pytest.approx(scaled.volume * 1000.0)
+
+
+def test_a_malformed_object_json_names_the_file(tmp_path) -> None:
+    import shutil
+
+    from graspkit.assets import object_mesh
+
+    folder = tmp_path / "thing"
+    folder.mkdir()
+    shutil.copy(object_mesh("box"), folder / "thing.stl")
+    (folder / "object.json").write_text('{"mass": "heavy"}')
+    with pytest.raises(MeshError, match="object.json"):
+        load_mesh(folder / "thing.stl")

@@ -34,12 +34,18 @@ if TYPE_CHECKING:
 
 #: Radius [m] of the finger-pad contact patch the default torsional friction assumes.
 DEFAULT_PAD_RADIUS = 0.005
-#: Density [kg/m³] of the object mass stored in the metadata (the aerial task metric needs one).
+#: Density [kg/m³] of the object mass stored in the metadata when the mesh has no nominal mass
+#: (the aerial task metric needs one).
 DEFAULT_DENSITY = 1000.0
 #: Bumped whenever the pipeline's output for the same parameters changes (invalidates caches).
-BUILD_REVISION = 1
+BUILD_REVISION = 2
 #: Candidates scored per call, so the quality stage can show progress.
 QUALITY_CHUNK = 4096
+
+
+def _mass(mesh: ObjectMesh) -> float:
+    """The object's nominal mass (bundled ``object.json``), else the solid at DEFAULT_DENSITY."""
+    return float(mesh.mass(None if mesh.nominal_mass is not None else DEFAULT_DENSITY))
 
 
 def default_soft_mu(mu: float, pad_radius: float = DEFAULT_PAD_RADIUS) -> float:
@@ -160,7 +166,7 @@ def _score(candidates: GraspCandidates, mesh: ObjectMesh, config: Any, progress:
             parts.append(
                 evaluate_grasps(
                     candidates.points[sl], -candidates.normals[sl], mesh.center_of_mass, mesh.rho, config,
-                    mass=mesh.mass(DEFAULT_DENSITY),
+                    mass=_mass(mesh),
                 )  # fmt: skip
             )
             bar.update(sl.stop - sl.start)
@@ -189,8 +195,9 @@ def _metadata(
         "mesh_file": None if mesh.path is None else mesh.path.name,
         "center_of_mass": [float(x) for x in mesh.center_of_mass],
         "rho": float(mesh.rho),
-        "mass": float(mesh.mass(DEFAULT_DENSITY)),
-        "density": DEFAULT_DENSITY,
+        "mass": _mass(mesh),
+        "density": None if mesh.nominal_mass is not None else DEFAULT_DENSITY,
+        "mass_source": "object.json" if mesh.nominal_mass is not None else f"solid at {DEFAULT_DENSITY:g} kg/m³",
         "resolution": params["resolution"],
         "directions": np.asarray(pairs.directions, dtype=float).tolist(),
         "gripper": gripper.to_dict(),
