@@ -136,9 +136,10 @@ def test_transformed_equals_transforming_each_grasp_on_its_own(seed: int, rotvec
     assert not moved.T_frame_tcp.flags.writeable
 
 
-def test_transformed_rejects_a_non_rigid_matrix() -> None:
-    with pytest.raises(ConfigError, match="rigid"):
-        synthetic_database().transformed(np.diag([2.0, 1.0, 1.0, 1.0]))
+def test_transformed_rejects_a_non_rigid_matrix_and_a_mirror() -> None:
+    for T in (np.diag([2.0, 1.0, 1.0, 1.0]), np.diag([1.0, -1.0, 1.0, 1.0])):
+        with pytest.raises(ConfigError, match="T_frame_object.*proper rotation"):
+            synthetic_database().transformed(T)
 
 
 def test_arrays_are_read_only_and_inputs_are_copied() -> None:

@@ -24,6 +24,7 @@ import numpy as np
 
 from graspkit.database import format as fmt
 from graspkit.errors import ConfigError, CorruptDatabase, MeshMismatch, UnknownNameError
+from graspkit.transforms import check_transform
 from graspkit.typed import BoolArray, FloatArray, IntArray, Transform
 
 if TYPE_CHECKING:
@@ -408,12 +409,8 @@ class GraspDatabase:
         Args:
             T_frame_object: (4, 4) rigid pose of the object in the target frame (e.g. ``T_body_object``).
         """
-        T = np.asarray(T_frame_object, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ConfigError("T_frame_object", f"expected a finite (4, 4) transform, got shape {T.shape}")
+        T = check_transform(T_frame_object, "T_frame_object")  # finite, orthonormal, no mirror
         R, p = T[:3, :3], T[:3, 3]
-        if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or not np.allclose(T[3], [0, 0, 0, 1]):
-            raise ConfigError("T_frame_object", "not a rigid transform (rotation not orthonormal)")
         # einsum, not a (2N, 3) @ (3, 3) BLAS call: on a busy machine OpenBLAS's threads made
         # that 3-20x slower; numpy's batched matmul loop is the fastest for the 4x4 poses
         poses = np.matmul(T, self.columns["candidates/T_object_tcp"])
