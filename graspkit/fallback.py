@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from graspkit.errors import ConfigError
-from graspkit.planner import GraspPlan, PlannedGrasp
+from graspkit.planner import GraspPlan, PlannedGrasp, scene_for
 from graspkit.servo import GraspTarget
 from graspkit.typed import FloatArray, Transform
 
@@ -163,6 +163,7 @@ class FallbackMonitor:
         self._thread: threading.Thread | None = None
         self.last_update: GraspPlan | None = None
         self.errors: list[BaseException] = []
+        self._own_scene = False
 
     # --- reading (any thread) -------------------------------------------------------------------
 
@@ -299,9 +300,16 @@ class FallbackMonitor:
     # --- thread ----------------------------------------------------------------------------------
 
     def start(self) -> FallbackMonitor:
-        """Run :meth:`check` every ``period`` on a daemon thread until :meth:`stop`."""
+        """Run :meth:`check` every ``period`` on a daemon thread until :meth:`stop`.
+
+        The thread gets its own collision scene (a :class:`~graspkit.collision.CollisionScene`
+        keeps per-query state, so the servo's must not be shared); the robot is thread-safe.
+        """
         if self._thread is not None and self._thread.is_alive():
             return self
+        if not self._own_scene:
+            self.plan = replace(self.plan, scene=scene_for(self.plan.robot, self.plan.db))
+            self._own_scene = True
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="graspkit-fallback", daemon=True)
         self._thread.start()

@@ -110,6 +110,8 @@ def test_the_monitor_thread_checks_published_inputs_and_switches_without_blockin
     monitor = FallbackMonitor(plan, FallbackConfig(period=0.01, confirm=2, min_dwell=0.0), clock=now)
     with monitor:
         assert monitor.running
+        # the thread queries its own collision scene, never the one the servo uses
+        assert monitor.plan.scene is not plan.scene and plan.scene is not None
         monitor.publish(0.0, _shifted(T), robot.home)
         deadline = time.monotonic() + 20.0
         slowest = 0.0
