@@ -36,7 +36,7 @@ TOLERANCE = 1e-12
 #: wrenches affinely flat (no 6-D hull: ε = volume = 0) below this relative spread
 RANK_TOLERANCE = 1e-10
 FC_TOLERANCE = qhull.FC_TOLERANCE
-FW_ITERATIONS = 24
+FW_ITERATIONS = 8
 
 OK, FLAT, FAILED = 0, 1, 2
 
@@ -209,7 +209,7 @@ def _support(W, groups, d, q):  # type: ignore[no-untyped-def]
     return total
 
 
-@_jit
+@_inline
 def _plane(ws_VX, ws_FV, ws_FN, ws_FO, ws_FAR, C0, f, SD, SV, SY):  # type: ignore[no-untyped-def]
     """Plane of facet ``f`` from its 6 vertices (Householder QR); False when degenerate."""
     # scratch buffers are passed in: an allocation costs as much as the arithmetic here
@@ -299,7 +299,14 @@ def _alloc_facet(ST, FREE, FLAG):  # type: ignore[no-untyped-def]
 def _init_simplex(
     P, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST, C0, SD, SV, SY, scale
 ):  # type: ignore[no-untyped-def]
-    """Start polytope from 7 affinely independent rows of ``P`` (greedy spread). FLAT if none."""
+    """Start polytope from 7 affinely independent rows of ``P`` (greedy spread). FLAT if none.
+
+    The spread is sought first among the rows extreme along a coordinate axis (at most 12, so
+    the greedy costs a third of a pass over every row); a row off that set is taken only when
+    those leave less than ``0.1 · scale`` off the span. The 7 facet planes come from one 6×6
+    inverse: with ``E`` the edge vectors ``v_k − v0``, the columns ``g_j`` of ``E⁻¹`` are normal
+    to the facet opposite ``v_j`` and their sum to the facet opposite ``v0``.
+    """
     n = P.shape[0]
     if n < 7:
         return FLAT
@@ -307,35 +314,80 @@ def _init_simplex(
     ST[1] = 0
     ST[2] = 0
     ST[3] = 0
+    cand = np.empty(13, np.int64)
+    nc = 0
+    for k in range(6):
+        lo = 0
+        hi = 0
+        for i in range(1, n):
+            if P[i, k] < P[lo, k]:
+                lo = i
+            if P[i, k] > P[hi, k]:
+                hi = i
+        for c in (lo, hi):
+            new = True
+            for j in range(nc):
+                if cand[j] == c:
+                    new = False
+            if new:
+                cand[nc] = c
+                nc += 1
     a = first
     if a < 0:
         best = -1.0
-        for i in range(n):
+        for j in range(nc):
+            i = cand[j]
             s = 0.0
             for r in range(6):
                 s += P[i, r] * P[i, r]
             if s > best:
                 best = s
                 a = i
+    else:
+        # the caller's first row joins the candidates so the spread is measured from it
+        new = True
+        for j in range(nc):
+            if cand[j] == a:
+                new = False
+        if new:
+            cand[nc] = a
+            nc += 1
     Q = np.zeros((6, 6))
     sel = np.empty(7, np.int64)
     sel[0] = a
-    # residuals of every point off the affine span chosen so far, updated one direction at a time
-    R = np.empty((n, 6))
-    for i in range(n):
+    # residuals of the candidates off the affine span chosen so far, one direction at a time
+    R = np.empty((nc, 6))
+    for j in range(nc):
         for r in range(6):
-            R[i, r] = P[i, r] - P[a, r]
+            R[j, r] = P[cand[j], r] - P[a, r]
     res = np.empty(6)
     for step in range(1, 7):
         bd = -1.0
         bi = -1
-        for i in range(n):
+        for j in range(nc):
             s = 0.0
             for r in range(6):
-                s += R[i, r] * R[i, r]
+                s += R[j, r] * R[j, r]
             if s > bd:
                 bd = s
-                bi = i
+                bi = cand[j]
+        if bd <= (0.1 * scale) ** 2:
+            # the candidates are nearly flat: every row's residual, projected afresh
+            for i in range(n):
+                for r in range(6):
+                    res[r] = P[i, r] - P[a, r]
+                for b in range(step - 1):
+                    dot = 0.0
+                    for r in range(6):
+                        dot += Q[b, r] * res[r]
+                    for r in range(6):
+                        res[r] -= dot * Q[b, r]
+                s = 0.0
+                for r in range(6):
+                    s += res[r] * res[r]
+                if s > bd:
+                    bd = s
+                    bi = i
         if math.sqrt(bd) <= RANK_TOLERANCE * scale:
             return FLAT
         sel[step] = bi
@@ -352,14 +404,16 @@ def _init_simplex(
         for r in range(6):
             nrm += res[r] * res[r]
         nrm = math.sqrt(nrm)
+        if nrm <= RANK_TOLERANCE * scale:
+            return FLAT
         for r in range(6):
             Q[step - 1, r] = res[r] / nrm
-        for i in range(n):
+        for j in range(nc):
             dot = 0.0
             for r in range(6):
-                dot += Q[step - 1, r] * R[i, r]
+                dot += Q[step - 1, r] * R[j, r]
             for r in range(6):
-                R[i, r] -= dot * Q[step - 1, r]
+                R[j, r] -= dot * Q[step - 1, r]
     for r in range(6):
         C0[r] = 0.0
     for j in range(7):
@@ -367,7 +421,33 @@ def _init_simplex(
             VX[j, r] = P[sel[j], r]
             C0[r] += P[sel[j], r] / 7.0
     ST[0] = 7
-    C0[6] = 0.0  # no inradius yet: accept the first planes, then measure
+    # E⁻¹ by Gauss–Jordan with partial pivoting: A = [E | I] with E's rows v_k − v0
+    A = np.empty((6, 12))
+    for k in range(6):
+        for r in range(6):
+            A[k, r] = VX[k + 1, r] - VX[0, r]
+            A[k, 6 + r] = 1.0 if r == k else 0.0
+    for c in range(6):
+        piv = c
+        for k in range(c + 1, 6):
+            if abs(A[k, c]) > abs(A[piv, c]):
+                piv = k
+        if A[piv, c] == 0.0:
+            return FLAT
+        if piv != c:
+            for r in range(12):
+                A[c, r], A[piv, r] = A[piv, r], A[c, r]
+        inv = 1.0 / A[c, c]
+        for r in range(12):
+            A[c, r] *= inv
+        for k in range(6):
+            if k != c:
+                m = A[k, c]
+                if m != 0.0:
+                    for r in range(12):
+                        A[k, r] -= m * A[c, r]
+    # column j of E⁻¹ is A[:, 6 + j]; E g_j = e_j means g_j · (v_k − v0) = δ_kj
+    r0 = np.inf
     for i in range(7):
         f = _alloc_facet(ST, FREE, FLAG)
         s = 0
@@ -376,14 +456,32 @@ def _init_simplex(
                 FV[f, s] = j
                 FNB[f, s] = j  # facet j is the one opposite vertex j
                 s += 1
-        if not _plane(VX, FV, FN, FO, FAR, C0, f, SD, SV, SY):
+        nn = 0.0
+        for r in range(6):
+            if i == 0:
+                v = 0.0
+                for j in range(6):
+                    v += A[r, 6 + j]
+            else:
+                v = -A[r, 6 + i - 1]
+            FN[f, r] = v
+            nn += v * v
+        if not nn > 0.0:
             return FLAT
-    r0 = np.inf
-    for f in range(7):
-        d = -_dist(FN, FO, f, C0)
+        nn = 1.0 / math.sqrt(nn)
+        o = 0.0
+        side = 0.0
+        vo = 1 if i == 0 else 0
+        for r in range(6):
+            FN[f, r] *= nn
+            o += FN[f, r] * VX[vo, r]
+            side += FN[f, r] * C0[r]
+        FO[f] = o
+        FAR[f] = -1.0  # the facet's 5-volume, computed only if the volume is asked for
+        d = o - side
         if d < r0:
             r0 = d
-    if r0 <= RANK_TOLERANCE * scale:
+    if not r0 > RANK_TOLERANCE * scale:
         return FLAT
     C0[6] = r0
     for f in range(7):
@@ -626,6 +724,9 @@ def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
     VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
+    # ε <= h(n) for every unit n when the origin is inside, and h(n) < 0 separates it otherwise:
+    # a support this small settles ε = 0 (no force closure) without closing the hull
+    fc_tol = FC_TOLERANCE * scale
     while ST[3] > 0:
         key, f = _heap_pop(HK, HV, ST)
         if FLAG[f] == 0 or key != FO[f]:
@@ -636,6 +737,8 @@ def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
         if h - FO[f] <= tol:
             FLAG[f] |= 2
             return OK, FO[f]
+        if h <= fc_tol:
+            return OK, 0.0
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
                      ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
         if st != OK:
