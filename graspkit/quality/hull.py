@@ -37,14 +37,22 @@ TOLERANCE = 1e-12
 RANK_TOLERANCE = 1e-10
 FC_TOLERANCE = qhull.FC_TOLERANCE
 FW_ITERATIONS = 8
+#: the pre-test of the database build (volume asked for), kept with its start simplex: see
+#: :func:`_init_simplex_spread`
+FW_ITERATIONS_DATABASE = 24
 
 OK, FLAT, FAILED = 0, 1, 2
 
-_jit = numba.njit(cache=True, nogil=True)
+# error_model="numpy": a division by zero gives inf/nan instead of a branch to raise (every such
+# case is guarded or checked afterwards), which takes a test off every division in the hot loops
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 # small helpers are inlined at numba-IR level. Numba reference-counts the array arguments of a call
 # with atomic operations; in _expand's per-facet loop that once took a third of the run time, even
 # with inlining, so the hottest helpers are written out by hand there.
-_inline = numba.njit(cache=True, nogil=True, inline="always")
+_inline = numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+# kernels that allocate nothing are compiled without the runtime: no atomic reference counting of
+# their ~20 array arguments on every call (7 % of the ε time)
+_jit_no_nrt = numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
 
 
 class HullResult(NamedTuple):
@@ -490,6 +498,104 @@ def _init_simplex(
 
 
 @_jit
+def _init_simplex_spread(
+    P, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST, C0, SD, SV, SY, scale
+):  # type: ignore[no-untyped-def]
+    """Start polytope from 7 affinely independent rows of ``P``: greedy spread over every row, planes
+    by QR; FLAT if none. The database build (volume asked for) keeps this start, bit for bit the
+    one its bundled files were made with; :func:`_init_simplex` is the faster start of the rest."""
+    n = P.shape[0]
+    if n < 7:
+        return FLAT
+    ST[0] = 0
+    ST[1] = 0
+    ST[2] = 0
+    ST[3] = 0
+    a = first
+    if a < 0:
+        best = -1.0
+        for i in range(n):
+            s = 0.0
+            for r in range(6):
+                s += P[i, r] * P[i, r]
+            if s > best:
+                best = s
+                a = i
+    Q = np.zeros((6, 6))
+    sel = np.empty(7, np.int64)
+    sel[0] = a
+    # residuals of every point off the affine span chosen so far, updated one direction at a time
+    R = np.empty((n, 6))
+    for i in range(n):
+        for r in range(6):
+            R[i, r] = P[i, r] - P[a, r]
+    res = np.empty(6)
+    for step in range(1, 7):
+        bd = -1.0
+        bi = -1
+        for i in range(n):
+            s = 0.0
+            for r in range(6):
+                s += R[i, r] * R[i, r]
+            if s > bd:
+                bd = s
+                bi = i
+        if math.sqrt(bd) <= RANK_TOLERANCE * scale:
+            return FLAT
+        sel[step] = bi
+        for r in range(6):
+            res[r] = P[bi, r] - P[a, r]
+        for _ in range(2):  # Gram–Schmidt twice keeps the basis orthogonal
+            for b in range(step - 1):
+                dot = 0.0
+                for r in range(6):
+                    dot += Q[b, r] * res[r]
+                for r in range(6):
+                    res[r] -= dot * Q[b, r]
+        nrm = 0.0
+        for r in range(6):
+            nrm += res[r] * res[r]
+        nrm = math.sqrt(nrm)
+        for r in range(6):
+            Q[step - 1, r] = res[r] / nrm
+        for i in range(n):
+            dot = 0.0
+            for r in range(6):
+                dot += Q[step - 1, r] * R[i, r]
+            for r in range(6):
+                R[i, r] -= dot * Q[step - 1, r]
+    for r in range(6):
+        C0[r] = 0.0
+    for j in range(7):
+        for r in range(6):
+            VX[j, r] = P[sel[j], r]
+            C0[r] += P[sel[j], r] / 7.0
+    ST[0] = 7
+    C0[6] = 0.0  # no inradius yet: accept the first planes, then measure
+    for i in range(7):
+        f = _alloc_facet(ST, FREE, FLAG)
+        s = 0
+        for j in range(7):
+            if j != i:
+                FV[f, s] = j
+                FNB[f, s] = j  # facet j is the one opposite vertex j
+                s += 1
+        if not _plane(VX, FV, FN, FO, FAR, C0, f, SD, SV, SY):
+            return FLAT
+    r0 = np.inf
+    for f in range(7):
+        d = -_dist(FN, FO, f, C0)
+        if d < r0:
+            r0 = d
+    if r0 <= RANK_TOLERANCE * scale:
+        return FLAT
+    C0[6] = r0
+    for f in range(7):
+        _heap_push(HK, HV, ST, FO[f], f)
+    return OK
+
+
+@_jit_no_nrt
 def _expand(
     f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY,
     VKEY, HASH, scale,
@@ -675,7 +781,7 @@ def _expand(
 
 
 @_jit
-def _fw_separates(W, scale):  # type: ignore[no-untyped-def]
+def _fw_separates(W, scale, iterations):  # type: ignore[no-untyped-def]
     """Frank–Wolfe toward the nearest hull point; True when an iterate separates the origin."""
     M = W.shape[0]
     x = np.zeros(6)
@@ -688,7 +794,7 @@ def _fw_separates(W, scale):  # type: ignore[no-untyped-def]
             best = s
             for r in range(6):
                 x[r] = W[i, r]
-    for _ in range(FW_ITERATIONS):
+    for _ in range(iterations):
         xx = 0.0
         for r in range(6):
             xx += x[r] * x[r]
@@ -719,10 +825,9 @@ def _fw_separates(W, scale):  # type: ignore[no-untyped-def]
 # queries on a built polytope
 
 
-@_jit
-def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
+@_jit_no_nrt
+def _eps_phase(W, groups, ws_all, scale, q, settle):  # type: ignore[no-untyped-def]
     VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
-    q = np.empty(6)
     tol = TOLERANCE * scale
     # ε <= h(n) for every unit n when the origin is inside, and h(n) < 0 separates it otherwise:
     # a support this small settles ε = 0 (no force closure) without closing the hull
@@ -737,7 +842,7 @@ def _eps_phase(W, groups, ws_all, scale):  # type: ignore[no-untyped-def]
         if h - FO[f] <= tol:
             FLAG[f] |= 2
             return OK, FO[f]
-        if h <= fc_tol:
+        if settle and h <= fc_tol:
             return OK, 0.0
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
                      ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
@@ -900,6 +1005,7 @@ def _solve_batch(
     VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
     N, M = W.shape[0], W.shape[1]
     Pz = np.zeros((M + 1, 6))
+    q = np.empty(6)
     if groups > 1:
         want_vol = False
         want_task = False
@@ -916,7 +1022,7 @@ def _solve_batch(
             out[i, 1] = 0.0
             out[i, 2] = 0.0
             continue
-        separated = _fw_separates(Wi, scale)
+        separated = _fw_separates(Wi, scale, FW_ITERATIONS_DATABASE if want_vol else FW_ITERATIONS)
         if not separated and (want_eps or want_task):
             if groups > 1:
                 for a in range(M):
@@ -926,6 +1032,9 @@ def _solve_batch(
                     Pz[M, r] = 0.0
                 st = _init_simplex(Pz, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
                                    C0, SD, SV, SY, scale)  # fmt: skip
+            elif want_vol:
+                st = _init_simplex_spread(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                                          C0, SD, SV, SY, scale)  # fmt: skip
             else:
                 st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
                                    C0, SD, SV, SY, scale)  # fmt: skip
@@ -935,7 +1044,7 @@ def _solve_batch(
             built = st == OK
             flat = st == FLAT
             if built:
-                st, eps = _eps_phase(Wi, groups, ws_all, scale)
+                st, eps = _eps_phase(Wi, groups, ws_all, scale, q, not want_vol)
                 if st != OK:
                     out[i, 3] = 1.0
                     continue
@@ -943,8 +1052,8 @@ def _solve_batch(
         out[i, 0] = eps if fc else 0.0
         if want_vol:
             if not built and not flat:
-                st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
-                                   C0, SD, SV, SY, scale)  # fmt: skip
+                st = _init_simplex_spread(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                                          C0, SD, SV, SY, scale)  # fmt: skip
                 if st == FAILED:
                     out[i, 3] = 1.0
                     continue
@@ -968,8 +1077,12 @@ def _solve_batch(
                         Pz[a, r] = Wi[a, r]
                 for r in range(6):
                     Pz[M, r] = 0.0
-                st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
-                                   C0, SD, SV, SY, scale)  # fmt: skip
+                if want_vol:
+                    st = _init_simplex_spread(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV,
+                                              ST, C0, SD, SV, SY, scale)  # fmt: skip
+                else:
+                    st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                                       C0, SD, SV, SY, scale)  # fmt: skip
                 if st == OK:
                     st, k = _task_phase(Pz, task, ws_all, scale, False)
                 elif st == FLAT:
