@@ -52,7 +52,7 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 _inline = numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 # kernels that allocate nothing are compiled without the runtime: no atomic reference counting of
 # their ~20 array arguments on every call (7 % of the ε time)
-_jit_no_nrt = numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+_jit_no_nrt = numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
 
 
 class HullResult(NamedTuple):
