@@ -598,9 +598,13 @@ def _init_simplex_spread(
 @_jit_no_nrt
 def _expand(
     f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY,
-    VKEY, HASH, scale,
+    VKEY, HASH, scale, skip_above,
 ):  # type: ignore[no-untyped-def]
-    """Add point ``q`` (beyond facet ``f``): delete visible facets, cone the horizon to ``q``."""
+    """Add point ``q`` (beyond facet ``f``): delete visible facets, cone the horizon to ``q``.
+
+    New facets with offsets above ``skip_above`` stay out of the heap (the ε search passes its
+    upper bound: such a facet is never popped before the search closes).
+    """
     vq = ST[0]
     if vq >= VX.shape[0]:
         return FAILED
@@ -764,6 +768,8 @@ def _expand(
         ST[2] += 1
     for e in range(nhor):
         nf = IW[e, 4]
+        if FO[nf] > skip_above:
+            continue
         n = ST[3]
         if n >= HK.shape[0]:
             return FAILED
@@ -826,12 +832,16 @@ def _fw_separates(W, scale, iterations):  # type: ignore[no-untyped-def]
 
 
 @_jit_no_nrt
-def _eps_phase(W, groups, ws_all, scale, q, settle):  # type: ignore[no-untyped-def]
+def _eps_phase(W, groups, ws_all, scale, q, fast):  # type: ignore[no-untyped-def]
+    """ε by the origin-directed search. ``fast`` (every query but the database build, whose
+    bundled files must rebuild bit for bit) adds two shortcuts: ε <= h(n) for every unit n when
+    the origin is inside and h(n) < 0 separates it otherwise, so a support below the force-closure
+    tolerance settles ε = 0 at once; and facets farther than the smallest support seen are never
+    popped before the search closes, so they are kept out of the heap."""
     VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
     tol = TOLERANCE * scale
-    # ε <= h(n) for every unit n when the origin is inside, and h(n) < 0 separates it otherwise:
-    # a support this small settles ε = 0 (no force closure) without closing the hull
     fc_tol = FC_TOLERANCE * scale
+    upper = np.inf
     while ST[3] > 0:
         key, f = _heap_pop(HK, HV, ST)
         if FLAG[f] == 0 or key != FO[f]:
@@ -842,10 +852,12 @@ def _eps_phase(W, groups, ws_all, scale, q, settle):  # type: ignore[no-untyped-
         if h - FO[f] <= tol:
             FLAG[f] |= 2
             return OK, FO[f]
-        if settle and h <= fc_tol:
-            return OK, 0.0
+        if fast:
+            if h <= fc_tol:
+                return OK, 0.0
+            upper = min(upper, h)
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                     ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
+                     ST, C0, SD, SV, SY, VKEY, HASH, scale, upper + 2.0 * tol)  # fmt: skip
         if st != OK:
             return st, 0.0
     return FAILED, 0.0
@@ -870,7 +882,7 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
             FLAG[f] |= 2
             continue
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                     ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
+                     ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf)  # fmt: skip
         if st != OK:
             return st, 0.0
     vol = 0.0
@@ -977,7 +989,7 @@ def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
                 FLAG[bf] |= 2
                 break
             st = _expand(bf, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                         ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
+                         ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf)  # fmt: skip
             if st != OK:
                 return st, 0.0
             cur = IW[0, 4]  # a new facet, next to where the ray left the old polytope
