@@ -36,7 +36,7 @@ TOLERANCE = 1e-12
 #: wrenches affinely flat (no 6-D hull: ε = volume = 0) below this relative spread
 RANK_TOLERANCE = 1e-10
 FC_TOLERANCE = qhull.FC_TOLERANCE
-FW_ITERATIONS = 8
+FW_ITERATIONS = 0
 #: the pre-test of the database build (volume asked for), kept with its start simplex: see
 #: :func:`_init_simplex_spread`
 FW_ITERATIONS_DATABASE = 24
@@ -90,6 +90,8 @@ class _Work(NamedTuple):
     SY: np.ndarray  # (6,) normal
     VKEY: np.ndarray  # (cap_v,) fixed random 64-bit code of each vertex id
     HASH: np.ndarray  # (cap_hash, 3) key, stamp, facet·8 + slot of the new-facet matching
+    SF: np.ndarray  # (26, 12) float scratch of the start simplex (basis, inverse, residuals)
+    SI: np.ndarray  # (20,) int scratch of the start simplex (candidates, chosen rows)
 
 
 def _workspace(cap_v: int = 2048, cap_f: int = 16384) -> _Work:
@@ -114,6 +116,8 @@ def _workspace(cap_v: int = 2048, cap_f: int = 16384) -> _Work:
         SD=np.zeros((6, 5)),
         SV=np.zeros((5, 6)),
         SY=np.zeros(6),
+        SF=np.zeros((26, 12)),
+        SI=np.zeros(20, np.int64),
     )
 
 
@@ -305,7 +309,7 @@ def _alloc_facet(ST, FREE, FLAG):  # type: ignore[no-untyped-def]
 
 @_jit
 def _init_simplex(
-    P, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST, C0, SD, SV, SY, scale
+    P, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST, C0, SF, SI, scale
 ):  # type: ignore[no-untyped-def]
     """Start polytope from 7 affinely independent rows of ``P`` (greedy spread). FLAT if none.
 
@@ -322,7 +326,7 @@ def _init_simplex(
     ST[1] = 0
     ST[2] = 0
     ST[3] = 0
-    cand = np.empty(13, np.int64)
+    cand = SI[0:13]
     nc = 0
     for k in range(6):
         lo = 0
@@ -360,15 +364,16 @@ def _init_simplex(
         if new:
             cand[nc] = a
             nc += 1
-    Q = np.zeros((6, 6))
-    sel = np.empty(7, np.int64)
+    Q = SF[0:6, 0:6]
+    Q[:, :] = 0.0
+    sel = SI[13:20]
     sel[0] = a
     # residuals of the candidates off the affine span chosen so far, one direction at a time
-    R = np.empty((nc, 6))
+    R = SF[12:25, 0:6]
     for j in range(nc):
         for r in range(6):
             R[j, r] = P[cand[j], r] - P[a, r]
-    res = np.empty(6)
+    res = SF[25, 0:6]
     for step in range(1, 7):
         bd = -1.0
         bi = -1
@@ -430,7 +435,7 @@ def _init_simplex(
             C0[r] += P[sel[j], r] / 7.0
     ST[0] = 7
     # E⁻¹ by Gauss–Jordan with partial pivoting: A = [E | I] with E's rows v_k − v0
-    A = np.empty((6, 12))
+    A = SF[6:12, 0:12]
     for k in range(6):
         for r in range(6):
             A[k, r] = VX[k + 1, r] - VX[0, r]
@@ -727,9 +732,13 @@ def _expand(
     # holds q and 4 vertices of their ridges, so each such 3-face S is met exactly twice. A face
     # is keyed by the XOR of fixed random 64-bit codes of its vertices (order-free, no sorting)
     # in an open-addressing table whose entries are valid for this expansion's stamp only.
-    mask = HASH.shape[0] - 1
     if 10 * nhor > HASH.shape[0]:
         return FAILED
+    # only a part of the table sized to the horizon is used: a few kB stay in L1 over the probes
+    tsize = 256
+    while tsize < 16 * nhor and tsize < HASH.shape[0]:
+        tsize *= 2
+    mask = tsize - 1
     for e in range(nhor):
         s = IW[e, 2]
         nf = IW[e, 4]
@@ -838,7 +847,7 @@ def _eps_phase(W, groups, ws_all, scale, q, fast):  # type: ignore[no-untyped-de
     the origin is inside and h(n) < 0 separates it otherwise, so a support below the force-closure
     tolerance settles ε = 0 at once; and facets farther than the smallest support seen are never
     popped before the search closes, so they are kept out of the heap."""
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
     tol = TOLERANCE * scale
     fc_tol = FC_TOLERANCE * scale
     upper = np.inf
@@ -865,7 +874,7 @@ def _eps_phase(W, groups, ws_all, scale, q, fast):  # type: ignore[no-untyped-de
 
 @_jit
 def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
     # facets certified or popped earlier are not in the heap any more: push every live one
@@ -947,7 +956,7 @@ def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
     vertices ``n / o``; with the origin strictly inside (``walk``) a hill climb over facet
     adjacency finds it like the simplex method, else every live facet is scanned.
     """
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
     kmin = np.inf
@@ -1014,7 +1023,7 @@ def _solve_batch(
     W, groups, want_eps, want_vol, task, want_task, out, ws_all
 ):  # type: ignore[no-untyped-def]
     """Fill ``out (N, 4)`` with ε, volume, task scale and a fallback flag for every grasp."""
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
     N, M = W.shape[0], W.shape[1]
     Pz = np.zeros((M + 1, 6))
     q = np.empty(6)
@@ -1034,7 +1043,8 @@ def _solve_batch(
             out[i, 1] = 0.0
             out[i, 2] = 0.0
             continue
-        separated = _fw_separates(Wi, scale, FW_ITERATIONS_DATABASE if want_vol else FW_ITERATIONS)
+        fw_it = FW_ITERATIONS_DATABASE if want_vol else FW_ITERATIONS
+        separated = fw_it > 0 and _fw_separates(Wi, scale, fw_it)
         if not separated and (want_eps or want_task):
             if groups > 1:
                 for a in range(M):
@@ -1043,13 +1053,13 @@ def _solve_batch(
                 for r in range(6):
                     Pz[M, r] = 0.0
                 st = _init_simplex(Pz, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
-                                   C0, SD, SV, SY, scale)  # fmt: skip
+                                   C0, SF, SI, scale)  # fmt: skip
             elif want_vol:
                 st = _init_simplex_spread(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
                                           C0, SD, SV, SY, scale)  # fmt: skip
             else:
                 st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
-                                   C0, SD, SV, SY, scale)  # fmt: skip
+                                   C0, SF, SI, scale)  # fmt: skip
             if st == FAILED:
                 out[i, 3] = 1.0
                 continue
@@ -1094,7 +1104,7 @@ def _solve_batch(
                                               ST, C0, SD, SV, SY, scale)  # fmt: skip
                 else:
                     st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
-                                       C0, SD, SV, SY, scale)  # fmt: skip
+                                       C0, SF, SI, scale)  # fmt: skip
                 if st == OK:
                     st, k = _task_phase(Pz, task, ws_all, scale, False)
                 elif st == FLAT:
