@@ -603,12 +603,14 @@ def _init_simplex_spread(
 @_jit_no_nrt
 def _expand(
     f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY,
-    VKEY, HASH, scale, skip_above,
+    VKEY, HASH, scale, skip_above, fast,
 ):  # type: ignore[no-untyped-def]
     """Add point ``q`` (beyond facet ``f``): delete visible facets, cone the horizon to ``q``.
 
     New facets with offsets above ``skip_above`` stay out of the heap (the ε search passes its
-    upper bound: such a facet is never popped before the search closes).
+    upper bound: such a facet is never popped before the search closes). ``fast`` normalises
+    the new normals by one reciprocal instead of six divisions (last-bit differences; off in
+    the database build, whose bundled files must rebuild bit for bit).
     """
     vq = ST[0]
     if vq >= VX.shape[0]:
@@ -702,10 +704,17 @@ def _expand(
         if good:
             o = 0.0
             side = 0.0
-            for r in range(6):
-                FN[nf, r] /= nn
-                o += FN[nf, r] * q[r]
-                side += FN[nf, r] * C0[r]
+            if fast:
+                inv = 1.0 / nn
+                for r in range(6):
+                    FN[nf, r] *= inv
+                    o += FN[nf, r] * q[r]
+                    side += FN[nf, r] * C0[r]
+            else:
+                for r in range(6):
+                    FN[nf, r] /= nn
+                    o += FN[nf, r] * q[r]
+                    side += FN[nf, r] * C0[r]
             FO[nf] = o
             FAR[nf] = -1.0  # the facet's 5-volume, computed only if the volume is asked for
             # q is on the plane by construction; check the ridge vertex opposite in index
@@ -866,7 +875,8 @@ def _eps_phase(W, groups, ws_all, scale, q, fast):  # type: ignore[no-untyped-de
                 return OK, 0.0
             upper = min(upper, h)
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                     ST, C0, SD, SV, SY, VKEY, HASH, scale, upper + 2.0 * tol)  # fmt: skip
+                     ST, C0, SD, SV, SY, VKEY, HASH, scale, upper + 2.0 * tol,
+                     fast)  # fmt: skip
         if st != OK:
             return st, 0.0
     return FAILED, 0.0
@@ -891,7 +901,7 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
             FLAG[f] |= 2
             continue
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                     ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf)  # fmt: skip
+                     ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf, False)  # fmt: skip
         if st != OK:
             return st, 0.0
     vol = 0.0
@@ -998,7 +1008,7 @@ def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
                 FLAG[bf] |= 2
                 break
             st = _expand(bf, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                         ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf)  # fmt: skip
+                         ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf, False)  # fmt: skip
             if st != OK:
                 return st, 0.0
             cur = IW[0, 4]  # a new facet, next to where the ray left the old polytope
