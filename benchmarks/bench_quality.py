@@ -1,6 +1,6 @@
 """Grasp-quality speed: compiled exact ε vs Qhull per grasp, ranking 10,000 duals, JIT cost.
 
-Run: ``.venv/bin/python benchmarks/bench_quality.py [--n 10000] [--quick]``
+Run: ``.venv/bin/python benchmarks/bench_quality.py [--n 10000] [--quick] [--before REV]``
 
 Prints, in one run, the per-dual-grasp time of the compiled exact ε (median, p90), the
 straightforward Qhull-per-grasp time on the same grasps and their ratio; the time to rank 10,000
@@ -73,11 +73,25 @@ def dual(pairs_fn, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.nda
     return np.concatenate([a, b], 1), np.concatenate([na, nb], 1)
 
 
-def per_grasp_times(W: np.ndarray, repeat: int = 10, rounds: int = 3) -> np.ndarray:
+def kernel_at(rev: str):  # type: ignore[no-untyped-def]
+    """The hull module as committed at git revision ``rev`` (for a before/after in one run)."""
+    import importlib.util
+
+    src = subprocess.run(["git", "show", f"{rev}:graspkit/quality/hull.py"], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout  # fmt: skip
+    path = Path(tempfile.mkdtemp()) / "hull_before.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("hull_before", path)
+    mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(mod)  # type: ignore[union-attr]
+    return mod
+
+
+def per_grasp_times(W: np.ndarray, repeat: int = 10, rounds: int = 3, kernel=hull) -> np.ndarray:
     """Kernel time of each grasp [s]: a batch of ``repeat`` copies amortises the call overhead;
     the minimum over ``rounds`` batches drops preemptions by the other processes on this
     oversubscribed machine (without it the p90 measures the scheduler)."""
-    ws = hull._cached_workspace((2048, 16384))
+    ws = kernel._cached_workspace((2048, 16384))
     out = np.zeros((repeat, 4))
     T = np.zeros((1, 6))
     times = np.empty(len(W))
@@ -86,30 +100,30 @@ def per_grasp_times(W: np.ndarray, repeat: int = 10, rounds: int = 3) -> np.ndar
         best = np.inf
         for _ in range(rounds):
             t = time.perf_counter()
-            hull._solve_batch(batch, 1, True, False, T, False, out, ws)
+            kernel._solve_batch(batch, 1, True, False, T, False, out, ws)
             best = min(best, time.perf_counter() - t)
         times[i] = best / repeat
     return times
 
 
-def per_grasp_times_distinct(W: np.ndarray, rounds: int = 3) -> np.ndarray:
+def per_grasp_times_distinct(W: np.ndarray, rounds: int = 3, kernel=hull) -> np.ndarray:
     """Kernel time of each grasp [s] called once between *other* grasps (branch predictors and
     caches not trained on it), minus the call overhead measured on an empty grasp."""
-    ws = hull._cached_workspace((2048, 16384))
+    ws = kernel._cached_workspace((2048, 16384))
     out = np.zeros((1, 4))
     T = np.zeros((1, 6))
     zero = np.zeros((1,) + W.shape[1:])
     base = []
     for _ in range(200):
         t = time.perf_counter()
-        hull._solve_batch(zero, 1, True, False, T, False, out, ws)
+        kernel._solve_batch(zero, 1, True, False, T, False, out, ws)
         base.append(time.perf_counter() - t)
     overhead = float(np.median(base))
     times = np.full(len(W), np.inf)
     for _ in range(rounds):
         for i in range(len(W)):
             t = time.perf_counter()
-            hull._solve_batch(W[i : i + 1], 1, True, False, T, False, out, ws)
+            kernel._solve_batch(W[i : i + 1], 1, True, False, T, False, out, ws)
             times[i] = min(times[i], time.perf_counter() - t - overhead)
     return times
 
@@ -139,7 +153,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=10000, help="dual candidates to rank")
     parser.add_argument("--quick", action="store_true", help="fewer Qhull grasps, no JIT run")
+    parser.add_argument("--before", metavar="REV", help="also time the ε kernel of git revision REV")
     args = parser.parse_args()
+    before = kernel_at(args.before) if args.before else None
     rng = np.random.default_rng(0)
     cfg = QualityConfig(mu=0.5, edges=8)
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
@@ -166,20 +182,43 @@ def main() -> None:
               f"{dmed * 1e6:6.1f} / {dp90 * 1e6:6.1f} µs (grasps in turn) | Qhull per grasp "
               f"median {qmed * 1e3:5.2f} ms | ratio {qmed / dmed:5.0f}x (paper 5.1 ms: "
               f"{5.1e-3 / dmed:4.0f}x)")  # fmt: skip
+        if before is not None:
+            before.solve(W[:2], eps=True)  # compile (or load) outside the timing
+            tb = per_grasp_times(W, kernel=before)
+            tbd = per_grasp_times_distinct(W, kernel=before)
+            err = np.abs(before.solve(W, eps=True).eps - hull.solve(W, eps=True).eps).max()
+            print(f"  before ({args.before}): median {np.median(tb) * 1e6:6.1f} µs, p90 "
+                  f"{np.percentile(tb, 90) * 1e6:6.1f} µs (repeated); {np.median(tbd) * 1e6:6.1f}"
+                  f" / {np.percentile(tbd, 90) * 1e6:6.1f} µs (in turn) | after/before median "
+                  f"in turn {dmed / np.median(tbd):.2f} | max |Δε| {err:.1e}")  # fmt: skip
 
-    # ranking N dual candidates including wrench construction
+    # ranking N dual candidates including wrench construction (best of 3 runs)
     for name, fn, rho in (("ellipsoid", ellipsoid_pairs, 0.07), ("box", box_pairs, 0.1)):
         p, n = dual(fn, rng, args.n)
-        t0, c0 = time.perf_counter(), time.process_time()
-        q = evaluate_grasps(p, n, np.zeros(3), rho, cfg, metrics=("force_closure", "ferrari_canny"))
-        order, score = rank_grasps(q, by=("force_closure", "ferrari_canny"))
-        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        dt = dc = np.inf
+        for _ in range(3):  # best of 3: the other processes on this machine preempt a run
+            t0, c0 = time.perf_counter(), time.process_time()
+            q = evaluate_grasps(p, n, np.zeros(3), rho, cfg,
+                                metrics=("force_closure", "ferrari_canny"))  # fmt: skip
+            order, score = rank_grasps(q, by=("force_closure", "ferrari_canny"))
+            dt = min(dt, time.perf_counter() - t0)
+            dc = min(dc, time.process_time() - c0)
         t0 = time.perf_counter()
         wrench_basis(p, n, np.zeros(3), rho, cfg)
         dw = time.perf_counter() - t0
         print(f"rank {args.n} dual {name:9s}: {dt:.3f} s wall, {dc:.3f} s CPU incl. wrenches"
               f" ({dw * 1e3:.0f} ms of it), {dc / args.n * 1e6:.1f} µs CPU per grasp;"
               f" best ε {score[0]:.4f}")  # fmt: skip
+        if before is not None:
+            # the same work with the old kernel: wrenches, ε of every grasp, ranking
+            db = np.inf
+            for _ in range(3):
+                c0 = time.process_time()
+                Wb = wrench_basis(p, n, np.zeros(3), rho, cfg)
+                eb = before.solve(Wb, eps=True).eps
+                np.lexsort([-eb, -(eb > 0.0).astype(float)])
+                db = min(db, time.process_time() - c0)
+            print(f"  before ({args.before}): {db:.3f} s CPU | after/before {dc / db:.2f}")
 
     # the planner's call: ε and the aerial task metric of dual candidates
     p, n = dual(ellipsoid_pairs, rng, 2000)
