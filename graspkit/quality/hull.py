@@ -36,10 +36,10 @@ TOLERANCE = 1e-12
 #: wrenches affinely flat (no 6-D hull: ε = volume = 0) below this relative spread
 RANK_TOLERANCE = 1e-10
 FC_TOLERANCE = qhull.FC_TOLERANCE
+#: Frank–Wolfe separation pre-test iterations; 0 = off: the ε search settles ε = 0 itself as soon
+#: as a support falls below the force-closure tolerance, and 24 pre-test iterations separated only
+#: 89 of 326 non-force-closure duals while costing ~1.8 µs on every force-closure one (measured)
 FW_ITERATIONS = 0
-#: the pre-test of the database build (volume asked for), kept with its start simplex: see
-#: :func:`_init_simplex_spread`
-FW_ITERATIONS_DATABASE = 24
 
 OK, FLAT, FAILED = 0, 1, 2
 
@@ -502,115 +502,15 @@ def _init_simplex(
     return OK
 
 
-@_jit
-def _init_simplex_spread(
-    P, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST, C0, SD, SV, SY, scale
-):  # type: ignore[no-untyped-def]
-    """Start polytope from 7 affinely independent rows of ``P``: greedy spread over every row, planes
-    by QR; FLAT if none. The database build (volume asked for) keeps this start, bit for bit the
-    one its bundled files were made with; :func:`_init_simplex` is the faster start of the rest."""
-    n = P.shape[0]
-    if n < 7:
-        return FLAT
-    ST[0] = 0
-    ST[1] = 0
-    ST[2] = 0
-    ST[3] = 0
-    a = first
-    if a < 0:
-        best = -1.0
-        for i in range(n):
-            s = 0.0
-            for r in range(6):
-                s += P[i, r] * P[i, r]
-            if s > best:
-                best = s
-                a = i
-    Q = np.zeros((6, 6))
-    sel = np.empty(7, np.int64)
-    sel[0] = a
-    # residuals of every point off the affine span chosen so far, updated one direction at a time
-    R = np.empty((n, 6))
-    for i in range(n):
-        for r in range(6):
-            R[i, r] = P[i, r] - P[a, r]
-    res = np.empty(6)
-    for step in range(1, 7):
-        bd = -1.0
-        bi = -1
-        for i in range(n):
-            s = 0.0
-            for r in range(6):
-                s += R[i, r] * R[i, r]
-            if s > bd:
-                bd = s
-                bi = i
-        if math.sqrt(bd) <= RANK_TOLERANCE * scale:
-            return FLAT
-        sel[step] = bi
-        for r in range(6):
-            res[r] = P[bi, r] - P[a, r]
-        for _ in range(2):  # Gram–Schmidt twice keeps the basis orthogonal
-            for b in range(step - 1):
-                dot = 0.0
-                for r in range(6):
-                    dot += Q[b, r] * res[r]
-                for r in range(6):
-                    res[r] -= dot * Q[b, r]
-        nrm = 0.0
-        for r in range(6):
-            nrm += res[r] * res[r]
-        nrm = math.sqrt(nrm)
-        for r in range(6):
-            Q[step - 1, r] = res[r] / nrm
-        for i in range(n):
-            dot = 0.0
-            for r in range(6):
-                dot += Q[step - 1, r] * R[i, r]
-            for r in range(6):
-                R[i, r] -= dot * Q[step - 1, r]
-    for r in range(6):
-        C0[r] = 0.0
-    for j in range(7):
-        for r in range(6):
-            VX[j, r] = P[sel[j], r]
-            C0[r] += P[sel[j], r] / 7.0
-    ST[0] = 7
-    C0[6] = 0.0  # no inradius yet: accept the first planes, then measure
-    for i in range(7):
-        f = _alloc_facet(ST, FREE, FLAG)
-        s = 0
-        for j in range(7):
-            if j != i:
-                FV[f, s] = j
-                FNB[f, s] = j  # facet j is the one opposite vertex j
-                s += 1
-        if not _plane(VX, FV, FN, FO, FAR, C0, f, SD, SV, SY):
-            return FLAT
-    r0 = np.inf
-    for f in range(7):
-        d = -_dist(FN, FO, f, C0)
-        if d < r0:
-            r0 = d
-    if r0 <= RANK_TOLERANCE * scale:
-        return FLAT
-    C0[6] = r0
-    for f in range(7):
-        _heap_push(HK, HV, ST, FO[f], f)
-    return OK
-
-
 @_jit_no_nrt
 def _expand(
     f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY,
-    VKEY, HASH, scale, skip_above, fast,
+    VKEY, HASH, scale, skip_above,
 ):  # type: ignore[no-untyped-def]
     """Add point ``q`` (beyond facet ``f``): delete visible facets, cone the horizon to ``q``.
 
     New facets with offsets above ``skip_above`` stay out of the heap (the ε search passes its
-    upper bound: such a facet is never popped before the search closes). ``fast`` normalises
-    the new normals by one reciprocal instead of six divisions (last-bit differences; off in
-    the database build, whose bundled files must rebuild bit for bit).
+    upper bound: such a facet is never popped before the search closes).
     """
     vq = ST[0]
     if vq >= VX.shape[0]:
@@ -704,17 +604,11 @@ def _expand(
         if good:
             o = 0.0
             side = 0.0
-            if fast:
-                inv = 1.0 / nn
-                for r in range(6):
-                    FN[nf, r] *= inv
-                    o += FN[nf, r] * q[r]
-                    side += FN[nf, r] * C0[r]
-            else:
-                for r in range(6):
-                    FN[nf, r] /= nn
-                    o += FN[nf, r] * q[r]
-                    side += FN[nf, r] * C0[r]
+            inv = 1.0 / nn
+            for r in range(6):
+                FN[nf, r] *= inv
+                o += FN[nf, r] * q[r]
+                side += FN[nf, r] * C0[r]
             FO[nf] = o
             FAR[nf] = -1.0  # the facet's 5-volume, computed only if the volume is asked for
             # q is on the plane by construction; check the ridge vertex opposite in index
@@ -850,10 +744,9 @@ def _fw_separates(W, scale, iterations):  # type: ignore[no-untyped-def]
 
 
 @_jit_no_nrt
-def _eps_phase(W, groups, ws_all, scale, q, fast):  # type: ignore[no-untyped-def]
-    """ε by the origin-directed search. ``fast`` (every query but the database build, whose
-    bundled files must rebuild bit for bit) adds two shortcuts: ε <= h(n) for every unit n when
-    the origin is inside and h(n) < 0 separates it otherwise, so a support below the force-closure
+def _eps_phase(W, groups, ws_all, scale, q):  # type: ignore[no-untyped-def]
+    """ε by the origin-directed search, with two shortcuts: ε <= h(n) for every unit n when the
+    origin is inside and h(n) < 0 separates it otherwise, so a support below the force-closure
     tolerance settles ε = 0 at once; and facets farther than the smallest support seen are never
     popped before the search closes, so they are kept out of the heap."""
     VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
@@ -870,13 +763,11 @@ def _eps_phase(W, groups, ws_all, scale, q, fast):  # type: ignore[no-untyped-de
         if h - FO[f] <= tol:
             FLAG[f] |= 2
             return OK, FO[f]
-        if fast:
-            if h <= fc_tol:
-                return OK, 0.0
-            upper = min(upper, h)
+        if h <= fc_tol:
+            return OK, 0.0
+        upper = min(upper, h)
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                     ST, C0, SD, SV, SY, VKEY, HASH, scale, upper + 2.0 * tol,
-                     fast)  # fmt: skip
+                     ST, C0, SD, SV, SY, VKEY, HASH, scale, upper + 2.0 * tol)  # fmt: skip
         if st != OK:
             return st, 0.0
     return FAILED, 0.0
@@ -901,7 +792,7 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
             FLAG[f] |= 2
             continue
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                     ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf, False)  # fmt: skip
+                     ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf)  # fmt: skip
         if st != OK:
             return st, 0.0
     vol = 0.0
@@ -1008,7 +899,7 @@ def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
                 FLAG[bf] |= 2
                 break
             st = _expand(bf, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                         ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf, False)  # fmt: skip
+                         ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf)  # fmt: skip
             if st != OK:
                 return st, 0.0
             cur = IW[0, 4]  # a new facet, next to where the ray left the old polytope
@@ -1053,8 +944,7 @@ def _solve_batch(
             out[i, 1] = 0.0
             out[i, 2] = 0.0
             continue
-        fw_it = FW_ITERATIONS_DATABASE if want_vol else FW_ITERATIONS
-        separated = fw_it > 0 and _fw_separates(Wi, scale, fw_it)
+        separated = FW_ITERATIONS > 0 and _fw_separates(Wi, scale, FW_ITERATIONS)
         if not separated and (want_eps or want_task):
             if groups > 1:
                 for a in range(M):
@@ -1064,9 +954,6 @@ def _solve_batch(
                     Pz[M, r] = 0.0
                 st = _init_simplex(Pz, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
                                    C0, SF, SI, scale)  # fmt: skip
-            elif want_vol:
-                st = _init_simplex_spread(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
-                                          C0, SD, SV, SY, scale)  # fmt: skip
             else:
                 st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
                                    C0, SF, SI, scale)  # fmt: skip
@@ -1076,7 +963,7 @@ def _solve_batch(
             built = st == OK
             flat = st == FLAT
             if built:
-                st, eps = _eps_phase(Wi, groups, ws_all, scale, q, not want_vol)
+                st, eps = _eps_phase(Wi, groups, ws_all, scale, q)
                 if st != OK:
                     out[i, 3] = 1.0
                     continue
@@ -1084,8 +971,8 @@ def _solve_batch(
         out[i, 0] = eps if fc else 0.0
         if want_vol:
             if not built and not flat:
-                st = _init_simplex_spread(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
-                                          C0, SD, SV, SY, scale)  # fmt: skip
+                st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                                   C0, SF, SI, scale)  # fmt: skip
                 if st == FAILED:
                     out[i, 3] = 1.0
                     continue
@@ -1109,12 +996,8 @@ def _solve_batch(
                         Pz[a, r] = Wi[a, r]
                 for r in range(6):
                     Pz[M, r] = 0.0
-                if want_vol:
-                    st = _init_simplex_spread(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV,
-                                              ST, C0, SD, SV, SY, scale)  # fmt: skip
-                else:
-                    st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
-                                       C0, SF, SI, scale)  # fmt: skip
+                st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                                   C0, SF, SI, scale)  # fmt: skip
                 if st == OK:
                     st, k = _task_phase(Pz, task, ws_all, scale, False)
                 elif st == FLAT:
