@@ -152,3 +152,27 @@ def test_linf_epsilon_equals_qhull_on_the_minkowski_sum() -> None:
         np.testing.assert_allclose(got, ref, rtol=RTOL, atol=0.0)
         # every normal force <= 1 is a looser budget than their sum <= 1
         assert (got >= ferrari_canny(W) - 1e-12).all()
+
+
+def test_task_metric_equals_qhull_on_the_planners_dual_soft_grasps() -> None:
+    """Dual grasps the planner forms from the crawler's database (soft fingers, flat track faces)
+    under the aerial task set. Coplanar facets there have gauges that agree to ~1e-11 only: a
+    climb that took 1e-12 for "equal" stopped on such a plateau and reported a facet the ray does
+    not hit (k = 0.83 instead of 0.0021 on 5 of these 600)."""
+    from graspkit.assets import bundled_database
+    from graspkit.database import GraspDatabase
+    from graspkit.quality import aerial_task_wrenches
+
+    db = GraspDatabase.load(bundled_database("crawler"))
+    rng = np.random.default_rng(5)
+    pts, nrm = np.asarray(db.candidates.points), np.asarray(db.candidates.normals)
+    ia, ib = rng.integers(0, len(pts), 600), rng.integers(0, len(pts), 600)
+    P = np.concatenate([pts[ia], pts[ib]], 1)
+    N = -np.concatenate([nrm[ia], nrm[ib]], 1)  # the database stores outward normals
+    q = db.quality_config
+    center, rho = np.asarray(db.meta["center_of_mass"]), float(db.meta["rho"])
+    W = wrench_basis(P, N, center, rho, QualityConfig(mu=q.mu, edges=q.edges, soft_mu=q.soft_mu))
+    T = aerial_task_wrenches(float(db.meta["mass"]), center, rho)
+    ref = np.array([qhull.qhull_task_metric(w, T) for w in W])
+    assert (ref > 0).all()
+    np.testing.assert_allclose(task_metric(W, T), ref, rtol=RTOL, atol=0.0)

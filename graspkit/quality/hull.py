@@ -33,6 +33,9 @@ from graspkit.typed import FloatArray
 
 #: facet certified when ``h − o <= TOLERANCE · max_i |w_i|`` (also the visibility threshold scale)
 TOLERANCE = 1e-12
+#: relative spread of the gauges of facets that the task-metric climb treats as one flat face
+#: (their planes agree to rounding only; measured spreads reach 2e-11)
+PLATEAU = 1e-9
 #: wrenches affinely flat (no 6-D hull: ε = volume = 0) below this relative spread
 RANK_TOLERANCE = 1e-10
 FC_TOLERANCE = qhull.FC_TOLERANCE
@@ -78,11 +81,11 @@ class _Work(NamedTuple):
     FLAG: np.ndarray  # (cap_f,) bit 1 alive, bit 2 certified
     MARK: np.ndarray  # (cap_f,) visibility stamp: +stamp visible, -stamp not visible
     FREE: np.ndarray  # (cap_f,) free facet slots (stack)
-    HK: np.ndarray  # (cap_h,) heap keys
-    HV: np.ndarray  # (cap_h,) heap facet ids
+    STACK: np.ndarray  # (4 cap_f,) facets still to certify (full hull for the volume)
     IW: np.ndarray  # (cap_f, 8) int scratch: visible list, horizon triples, new facets
-    # int64 scalars: 0 vertices, 1 facet high-water, 2 free slots, 3 heap size, 4 stamp,
-    # 5 expansions, 6 facets created, 7 planes recomputed by QR (statistics), 8 vertex stamp
+    # int64 scalars: 0 vertices, 1 facet high-water, 2 free slots, 3 (unused), 4 stamp,
+    # 5 expansions, 6 facets created, 7 planes recomputed by QR (statistics), 8 vertex stamp,
+    # 9 new facets of the last expansion
     STATE: np.ndarray
     C0: np.ndarray  # (7,) interior point and its inradius
     SD: np.ndarray  # (6, 5) scratch of the plane computation
@@ -95,19 +98,17 @@ class _Work(NamedTuple):
 
 
 def _workspace(cap_v: int = 2048, cap_f: int = 16384) -> _Work:
-    cap_h = 4 * cap_f
     return _Work(
         VX=np.zeros((cap_v, 6)),
-        FV=np.zeros((cap_f, 6), np.int64),
-        FNB=np.zeros((cap_f, 6), np.int64),
+        FV=np.zeros((cap_f, 6), np.uint32),
+        FNB=np.zeros((cap_f, 6), np.int32),
         FN=np.zeros((cap_f, 6)),
         FO=np.zeros(cap_f),
         FAR=np.zeros(cap_f),
         FLAG=np.zeros(cap_f, np.int64),
         MARK=np.zeros(cap_f, np.int64),
         FREE=np.zeros(cap_f, np.int64),
-        HK=np.zeros(cap_h),
-        HV=np.zeros(cap_h, np.int64),
+        STACK=np.zeros(4 * cap_f, np.int64),
         IW=np.zeros((cap_f, 8), np.int64),
         STATE=np.zeros(16, np.int64),
         VKEY=np.random.default_rng(20250101).integers(-(2**63), 2**63 - 1, cap_v, dtype=np.int64),
@@ -132,51 +133,6 @@ def _cached_workspace(capacity: tuple[int, int]) -> tuple[np.ndarray, ...]:
     if capacity not in cache:
         cache[capacity] = tuple(_workspace(*capacity))
     return cache[capacity]
-
-
-# --------------------------------------------------------------------------------------------
-# heap of (offset, facet) with lazy deletion
-
-
-@_inline
-def _heap_push(HK, HV, ST, key, val):  # type: ignore[no-untyped-def]
-    n = ST[3]
-    if n >= len(HK):
-        return False
-    HK[n] = key
-    HV[n] = val
-    while n > 0:
-        parent = (n - 1) >> 1
-        if HK[parent] <= HK[n]:
-            break
-        HK[parent], HK[n] = HK[n], HK[parent]
-        HV[parent], HV[n] = HV[n], HV[parent]
-        n = parent
-    ST[3] += 1
-    return True
-
-
-@_inline
-def _heap_pop(HK, HV, ST):  # type: ignore[no-untyped-def]
-    n = ST[3] - 1
-    top = HV[0]
-    key = HK[0]
-    HK[0] = HK[n]
-    HV[0] = HV[n]
-    ST[3] = n
-    i = 0
-    while True:
-        a = 2 * i + 1
-        if a >= n:
-            break
-        b = a + 1
-        c = b if (b < n and HK[b] < HK[a]) else a
-        if HK[i] <= HK[c]:
-            break
-        HK[i], HK[c] = HK[c], HK[i]
-        HV[i], HV[c] = HV[c], HV[i]
-        i = c
-    return key, top
 
 
 # --------------------------------------------------------------------------------------------
@@ -307,9 +263,9 @@ def _alloc_facet(ST, FREE, FLAG):  # type: ignore[no-untyped-def]
     return f
 
 
-@_jit
+@_jit_no_nrt
 def _init_simplex(
-    P, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST, C0, SF, SI, scale
+    P, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST, C0, SF, SI, scale
 ):  # type: ignore[no-untyped-def]
     """Start polytope from 7 affinely independent rows of ``P`` (greedy spread). FLAT if none.
 
@@ -325,17 +281,19 @@ def _init_simplex(
     ST[0] = 0
     ST[1] = 0
     ST[2] = 0
-    ST[3] = 0
     cand = SI[0:13]
     nc = 0
     for k in range(6):
         lo = 0
         hi = 0
+        vlo = P[0, k]
+        vhi = vlo
         for i in range(1, n):
-            if P[i, k] < P[lo, k]:
-                lo = i
-            if P[i, k] > P[hi, k]:
-                hi = i
+            v = P[i, k]
+            lo = i if v < vlo else lo
+            vlo = min(v, vlo)
+            hi = i if v > vhi else hi
+            vhi = max(v, vhi)
         for c in (lo, hi):
             new = True
             for j in range(nc):
@@ -497,20 +455,18 @@ def _init_simplex(
     if not r0 > RANK_TOLERANCE * scale:
         return FLAT
     C0[6] = r0
-    for f in range(7):
-        _heap_push(HK, HV, ST, FO[f], f)
     return OK
 
 
 @_jit_no_nrt
 def _expand(
-    f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY,
-    VKEY, HASH, scale, skip_above,
+    f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, IW, ST, C0, SD, SV, SY,
+    VKEY, HASH, scale,
 ):  # type: ignore[no-untyped-def]
     """Add point ``q`` (beyond facet ``f``): delete visible facets, cone the horizon to ``q``.
 
-    New facets with offsets above ``skip_above`` stay out of the heap (the ε search passes its
-    upper bound: such a facet is never popped before the search closes).
+    The new facets are ``IW[:ST[9], 4]``. A deleted facet's offset is set to +inf, so a scan
+    for the nearest live facet needs no test of its flag.
     """
     vq = ST[0]
     if vq >= VX.shape[0]:
@@ -531,34 +487,29 @@ def _expand(
     while head < nvis:
         g = IW[head, 0]
         head += 1
+        if nvis + 6 > cap or nhor + 6 > cap:
+            return FAILED
+        # written without branches on the data (selects and unconditional stores): which
+        # neighbours are visible is as good as random, and mispredicted branches here cost
+        # more than the arithmetic
         for s in range(6):
             h = FNB[g, s]
-            if MARK[h] == stamp:
-                continue
-            if MARK[h] == -stamp:
-                d = -np.inf
-            else:
-                # helpers with array arguments are written out in this loop: numba would
-                # reference-count every array argument of every call (atomic operations)
-                d = -FO[h]
-                for r in range(6):
-                    d += FN[h, r] * q[r]
-            if d > vis_tol:
-                MARK[h] = stamp
-                if nvis >= cap:
-                    return FAILED
-                IW[nvis, 0] = h
-                nvis += 1
-            else:
-                MARK[h] = -stamp
-                if nhor >= cap:
-                    return FAILED
-                IW[nhor, 1] = g
-                IW[nhor, 2] = s
-                IW[nhor, 3] = h
-                nhor += 1
+            m = MARK[h]
+            d = -FO[h]
+            for r in range(6):
+                d += FN[h, r] * q[r]
+            vis = (d > vis_tol) & (m != -stamp) & (m != stamp)
+            hor = (m != stamp) & (not vis)
+            IW[nvis, 0] = h
+            IW[nhor, 1] = g
+            IW[nhor, 2] = s
+            IW[nhor, 3] = h
+            nvis += vis
+            nhor += hor
+            MARK[h] = stamp if ((m == stamp) | vis) else -stamp
     ST[5] += 1
     ST[6] += nhor
+    ST[9] = nhor
     conv_tol = 1e-9 * scale
     for e in range(nhor):
         g = IW[e, 1]
@@ -594,42 +545,50 @@ def _expand(
         for r in range(6):
             a += FN[g, r] * q[r]
             b += FN[h, r] * q[r]
+        # every test below is on the unnormalised normal v, so none waits for the square
+        # root and the division. The offset is v·q afresh: a o_h − b o_g is the same in exact
+        # arithmetic but would carry the parents' rounding into every generation of facets
+        vg = FV[g, s]
+        vh = FV[h, t]
+        vx = FV[nf, 0 if s != 0 else 1]
         nn = 0.0
+        o = 0.0
+        side = 0.0
+        dx = 0.0
+        dg = 0.0
+        dh = 0.0
         for r in range(6):
             v = a * FN[h, r] - b * FN[g, r]
             FN[nf, r] = v
             nn += v * v
-        nn = math.sqrt(nn)
-        good = nn > 0.0
-        if good:
-            o = 0.0
-            side = 0.0
-            inv = 1.0 / nn
-            for r in range(6):
-                FN[nf, r] *= inv
-                o += FN[nf, r] * q[r]
-                side += FN[nf, r] * C0[r]
-            FO[nf] = o
-            FAR[nf] = -1.0  # the facet's 5-volume, computed only if the volume is asked for
-            # q is on the plane by construction; check the ridge vertex opposite in index
-            d = -o
-            vx = FV[nf, 0 if s != 0 else 1]
-            for r in range(6):
-                d += FN[nf, r] * VX[vx, r]
-            good = abs(d) <= 1e-13 * scale and o - side > 0.5 * C0[6]
+            o += v * q[r]
+            side += v * C0[r]
+            dx += v * VX[vx, r]
+            dg += v * VX[vg, r]
+            dh += v * VX[vh, r]
+        dx -= o
+        dg -= o
+        dh -= o
+        inv = 1.0 / math.sqrt(nn)
+        for r in range(6):
+            FN[nf, r] *= inv
+        FO[nf] = o * inv
+        FAR[nf] = -1.0  # the facet's 5-volume, computed only if the volume is asked for
+        # the ridge vertex opposite in index must be on the plane too, and the plane must keep
+        # the start simplex's inradius from its centroid
+        good = nn > 0.0 and abs(dx) * inv <= 1e-13 * scale and (o - side) * inv > 0.5 * C0[6]
         if not good:
             ST[7] += 1
             if not _plane(VX, FV, FN, FO, FAR, C0, nf, SD, SV, SY):
                 return FAILED
+            dg = -FO[nf]
+            dh = -FO[nf]
+            for r in range(6):
+                dg += FN[nf, r] * VX[vg, r]
+                dh += FN[nf, r] * VX[vh, r]
+            inv = 1.0
         # local convexity: both old facets' far vertices stay behind the new plane
-        dg = -FO[nf]
-        dh = -FO[nf]
-        vg = FV[g, s]
-        vh = FV[h, t]
-        for r in range(6):
-            dg += FN[nf, r] * VX[vg, r]
-            dh += FN[nf, r] * VX[vh, r]
-        if dg > conv_tol or dh > conv_tol:
+        if dg * inv > conv_tol or dh * inv > conv_tol:
             return FAILED
     # link the new facets to each other: two new facets are neighbours across a face that
     # holds q and 4 vertices of their ridges, so each such 3-face S is met exactly twice. A face
@@ -642,16 +601,17 @@ def _expand(
     while tsize < 16 * nhor and tsize < HASH.shape[0]:
         tsize *= 2
     mask = tsize - 1
+    nmatch = 0
     for e in range(nhor):
         s = IW[e, 2]
         nf = IW[e, 4]
-        ridge = 0
+        # q's code enters twice (here and as FV[nf, s]) and cancels: the ridge's 5 codes remain;
+        # the slots other than s are enumerated without a branch
+        ridge = VKEY[vq]
         for y in range(6):
-            if y != s:
-                ridge ^= VKEY[FV[nf, y]]
-        for u in range(6):
-            if u == s:
-                continue
+            ridge ^= VKEY[FV[nf, y]]
+        for x in range(5):
+            u = x + (x >= s)
             key = ridge ^ VKEY[FV[nf, u]]
             i = key & mask
             while True:
@@ -666,35 +626,17 @@ def _expand(
                     FNB[nf, u] = nf2
                     FNB[nf2, other & 7] = nf
                     HASH[i, 2] = -1
+                    nmatch += 1
                     break
                 i = (i + 1) & mask
-    for e in range(nhor):
-        nf = IW[e, 4]
-        for x in range(6):
-            if FNB[nf, x] < 0:
-                return FAILED  # a 3-face met once: the horizon is not a closed ridge cycle
+    if 2 * nmatch != 5 * nhor:
+        return FAILED  # a 3-face met once: the horizon is not a closed ridge cycle
     for e in range(nvis):
         g = IW[e, 0]
         FLAG[g] = 0
+        FO[g] = np.inf  # a free slot never wins the scan for the nearest facet
         FREE[ST[2]] = g
         ST[2] += 1
-    for e in range(nhor):
-        nf = IW[e, 4]
-        if FO[nf] > skip_above:
-            continue
-        n = ST[3]
-        if n >= HK.shape[0]:
-            return FAILED
-        HK[n] = FO[nf]
-        HV[n] = nf
-        while n > 0:
-            parent = (n - 1) >> 1
-            if HK[parent] <= HK[n]:
-                break
-            HK[parent], HK[n] = HK[n], HK[parent]
-            HV[parent], HV[n] = HV[n], HV[parent]
-            n = parent
-        ST[3] += 1
     return OK
 
 
@@ -745,18 +687,24 @@ def _fw_separates(W, scale, iterations):  # type: ignore[no-untyped-def]
 
 @_jit_no_nrt
 def _eps_phase(W, groups, ws_all, scale, q):  # type: ignore[no-untyped-def]
-    """ε by the origin-directed search, with two shortcuts: ε <= h(n) for every unit n when the
-    origin is inside and h(n) < 0 separates it otherwise, so a support below the force-closure
-    tolerance settles ε = 0 at once; and facets farther than the smallest support seen are never
-    popped before the search closes, so they are kept out of the heap."""
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
+    """ε by the origin-directed search: the facet of smallest offset is found by a scan of the
+    offsets (a few hundred facets: a branch-free minimum costs less than keeping a heap of every
+    new facet), its support decides. A support below the force-closure tolerance settles ε = 0 at
+    once: ε <= h(n) for every unit n when the origin is inside, and h(n) < 0 separates it
+    otherwise."""
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, STACK, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
     tol = TOLERANCE * scale
     fc_tol = FC_TOLERANCE * scale
-    upper = np.inf
-    while ST[3] > 0:
-        key, f = _heap_pop(HK, HV, ST)
-        if FLAG[f] == 0 or key != FO[f]:
-            continue  # a deleted facet, or a stale entry of a reused slot
+    # every expansion adds a vertex, so the vertex capacity bounds the loop
+    for _ in range(VX.shape[0]):
+        best = np.inf
+        f = -1
+        for g in range(ST[1]):
+            if FO[g] < best:  # free slots hold +inf
+                best = FO[g]
+                f = g
+        if f < 0:
+            break
         if FLAG[f] & 2:
             return OK, FO[f]
         h = _support(W, groups, FN[f], q)
@@ -765,9 +713,8 @@ def _eps_phase(W, groups, ws_all, scale, q):  # type: ignore[no-untyped-def]
             return OK, FO[f]
         if h <= fc_tol:
             return OK, 0.0
-        upper = min(upper, h)
-        st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                     ST, C0, SD, SV, SY, VKEY, HASH, scale, upper + 2.0 * tol)  # fmt: skip
+        st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, IW,
+                     ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
         if st != OK:
             return st, 0.0
     return FAILED, 0.0
@@ -775,26 +722,36 @@ def _eps_phase(W, groups, ws_all, scale, q):  # type: ignore[no-untyped-def]
 
 @_jit
 def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, STACK, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
-    # facets certified or popped earlier are not in the heap any more: push every live one
-    ST[3] = 0
+    # every live facet not certified yet is checked; an expansion adds its new facets. A slot
+    # freed and reused while on the stack is checked twice, which is harmless
+    n = 0
     for f in range(ST[1]):
-        if FLAG[f] == 1 and not _heap_push(HK, HV, ST, FO[f], f):
-            return FAILED, 0.0
-    while ST[3] > 0:
-        key, f = _heap_pop(HK, HV, ST)
-        if FLAG[f] != 1 or key != FO[f]:
-            continue
+        if FLAG[f] == 1:
+            if n >= STACK.shape[0]:
+                return FAILED, 0.0
+            STACK[n] = f
+            n += 1
+    while n > 0:
+        n -= 1
+        f = STACK[n]
+        if FLAG[f] != 1:
+            continue  # deleted or certified since it was pushed
         h = _support(W, 1, FN[f], q)
         if h - FO[f] <= tol:
             FLAG[f] |= 2
             continue
-        st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                     ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf)  # fmt: skip
+        st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, IW,
+                     ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
         if st != OK:
             return st, 0.0
+        if n + ST[9] > STACK.shape[0]:
+            return FAILED, 0.0
+        for e in range(ST[9]):
+            STACK[n] = IW[e, 4]
+            n += 1
     vol = 0.0
     for f in range(ST[1]):
         if FLAG[f] != 0:
@@ -808,14 +765,16 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
 def _climb(cur, task, j, FN, FO, FNB, MARK, IW, ST):  # type: ignore[no-untyped-def]
     """Facet maximising the gauge ``n·t / o`` of task row ``j`` (all offsets > 0), by hill
     climbing over facet adjacency. Coplanar facets (a flat face triangulated into several) form
-    plateaus of equal gauge; a plateau is searched breadth-first for a strictly better exit."""
+    plateaus whose gauges agree only to rounding, so a plateau is everything within ``PLATEAU``
+    of the gauge where the climb arrived; it is searched breadth-first for an exit strictly
+    above it, and when there is none its best facet is the answer: the gauge is linear in the
+    polar vertices, so its superlevel sets are connected and the maximum is in the plateau."""
     cap = IW.shape[0]
     v_cur = 0.0
     for r in range(6):
         v_cur += FN[cur, r] * task[j, r]
     v_cur /= FO[cur]
     for _ in range(1000000):
-        # breadth-first over the plateau of cur (just cur when it has no equal neighbours)
         ST[4] += 1
         stamp = ST[4]
         MARK[cur] = stamp
@@ -823,7 +782,10 @@ def _climb(cur, task, j, FN, FO, FNB, MARK, IW, ST):  # type: ignore[no-untyped-
         n = 1
         head = 0
         nxt = -1
-        v_nxt = v_cur
+        tol = PLATEAU * (abs(v_cur) + 1.0)
+        v_nxt = v_cur + tol
+        top = cur
+        v_top = v_cur
         while head < n and nxt < 0:
             f = IW[head, 5]
             head += 1
@@ -835,15 +797,18 @@ def _climb(cur, task, j, FN, FO, FNB, MARK, IW, ST):  # type: ignore[no-untyped-
                 for r in range(6):
                     v += FN[g, r] * task[j, r]
                 v /= FO[g]
-                if v > v_nxt + 1e-12 * (abs(v_cur) + 1.0):
+                if v > v_nxt:
                     nxt = g
                     v_nxt = v
-                elif v >= v_cur - 1e-12 * (abs(v_cur) + 1.0) and n < cap:
+                elif v >= v_cur - tol and n < cap:
                     MARK[g] = stamp
                     IW[n, 5] = g
                     n += 1
+                    if v > v_top:
+                        top = g
+                        v_top = v
         if nxt < 0:
-            return cur
+            return top
         cur = nxt
         v_cur = v_nxt
     return cur
@@ -857,7 +822,7 @@ def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
     vertices ``n / o``; with the origin strictly inside (``walk``) a hill climb over facet
     adjacency finds it like the simplex method, else every live facet is scanned.
     """
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, STACK, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
     kmin = np.inf
@@ -898,8 +863,8 @@ def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
             if h - FO[bf] <= tol:
                 FLAG[bf] |= 2
                 break
-            st = _expand(bf, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW,
-                         ST, C0, SD, SV, SY, VKEY, HASH, scale, np.inf)  # fmt: skip
+            st = _expand(bf, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, IW,
+                         ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
             if st != OK:
                 return st, 0.0
             cur = IW[0, 4]  # a new facet, next to where the ray left the old polytope
@@ -924,7 +889,7 @@ def _solve_batch(
     W, groups, want_eps, want_vol, task, want_task, out, ws_all
 ):  # type: ignore[no-untyped-def]
     """Fill ``out (N, 4)`` with ε, volume, task scale and a fallback flag for every grasp."""
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, HK, HV, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, STACK, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
     N, M = W.shape[0], W.shape[1]
     Pz = np.zeros((M + 1, 6))
     q = np.empty(6)
@@ -952,10 +917,10 @@ def _solve_batch(
                         Pz[a, r] = Wi[a, r]
                 for r in range(6):
                     Pz[M, r] = 0.0
-                st = _init_simplex(Pz, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                st = _init_simplex(Pz, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
                                    C0, SF, SI, scale)  # fmt: skip
             else:
-                st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
                                    C0, SF, SI, scale)  # fmt: skip
             if st == FAILED:
                 out[i, 3] = 1.0
@@ -971,7 +936,7 @@ def _solve_batch(
         out[i, 0] = eps if fc else 0.0
         if want_vol:
             if not built and not flat:
-                st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
                                    C0, SF, SI, scale)  # fmt: skip
                 if st == FAILED:
                     out[i, 3] = 1.0
@@ -996,7 +961,7 @@ def _solve_batch(
                         Pz[a, r] = Wi[a, r]
                 for r in range(6):
                     Pz[M, r] = 0.0
-                st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, HK, HV, ST,
+                st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
                                    C0, SF, SI, scale)  # fmt: skip
                 if st == OK:
                     st, k = _task_phase(Pz, task, ws_all, scale, False)
