@@ -3,7 +3,8 @@
 Run: ``.venv/bin/python benchmarks/bench_quality.py [--n 10000] [--quick] [--before REV]``
 
 Prints, in one run, the per-dual-grasp time of the compiled exact ε (median, p90), the
-straightforward Qhull-per-grasp time on the same grasps and their ratio; the time to rank 10,000
+straightforward Qhull-per-grasp time on the same grasps and their ratio; the mean in one batch of
+distinct grasps against each grasp repeated (what cold branch predictors cost); the time to rank 10,000
 dual candidates including wrench construction; single-gripper database scoring (all four
 metrics); and the first-call JIT cost (cold cache, in a subprocess) against a warm-cache start.
 Figures on the shared 2-core machine are noisy: read the ratios.
@@ -128,6 +129,25 @@ def per_grasp_times_distinct(W: np.ndarray, rounds: int = 3, kernel=hull) -> np.
     return times
 
 
+def batch_times(W: np.ndarray, kernel=hull, rounds: int = 5) -> tuple[float, float]:
+    """Mean kernel time per grasp [s] in one batch of distinct grasps, and in a batch where each
+    of the first 300 is repeated ten times in a row (branch predictors trained on it)."""
+    ws = kernel._cached_workspace((2048, 16384))
+    T = np.zeros((1, 6))
+    W = np.ascontiguousarray(W)
+    R = np.ascontiguousarray(np.repeat(W[:300], 10, axis=0))
+    out = []
+    for X in (W, R):
+        res = np.zeros((len(X), 4))
+        best = np.inf
+        for _ in range(rounds):
+            t = time.perf_counter()
+            kernel._solve_batch(X, 1, True, False, T, False, res, ws)
+            best = min(best, time.perf_counter() - t)
+        out.append(best / len(X))
+    return out[0], out[1]
+
+
 def jit_cost() -> tuple[float, float]:
     """Seconds to first result with an empty numba cache, and with the cache warm."""
     code = (
@@ -191,6 +211,15 @@ def main() -> None:
                   f"{np.percentile(tb, 90) * 1e6:6.1f} µs (repeated); {np.median(tbd) * 1e6:6.1f}"
                   f" / {np.percentile(tbd, 90) * 1e6:6.1f} µs (in turn) | after/before median "
                   f"in turn {dmed / np.median(tbd):.2f} | max |Δε| {err:.1e}")  # fmt: skip
+
+    # one batch of 3,000 distinct dual grasps against each grasp repeated in a row
+    p, n = dual(ellipsoid_pairs, rng, 3000)
+    W = wrench_basis(p, n, np.zeros(3), 0.07, cfg)
+    kernels = [("now", hull)] + ([(args.before, before)] if before is not None else [])
+    for label, kern in kernels:
+        d, r = batch_times(W, kern)
+        print(f"batch dual ellipsoid ({label}): {d * 1e6:5.1f} µs per grasp, 3,000 distinct; "
+              f"{r * 1e6:5.1f} µs each repeated 10 times in a row")  # fmt: skip
 
     # ranking N dual candidates including wrench construction (best of 3 runs)
     for name, fn, rho in (("ellipsoid", ellipsoid_pairs, 0.07), ("box", box_pairs, 0.1)):
