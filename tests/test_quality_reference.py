@@ -176,3 +176,26 @@ def test_task_metric_equals_qhull_on_the_planners_dual_soft_grasps() -> None:
     ref = np.array([qhull.qhull_task_metric(w, T) for w in W])
     assert (ref > 0).all()
     np.testing.assert_allclose(task_metric(W, T), ref, rtol=RTOL, atol=0.0)
+
+
+@pytest.mark.parametrize("name", ["u_shape", "crawler"])
+def test_volume_of_dual_soft_grasps_with_many_coplanar_wrenches_equals_qhull(name: str) -> None:
+    """Flat faces put many wrenches of these dual grasps on common hyperplanes; the local checks
+    of the incremental hull passed on a few of them while facets overlapped, and the volume was
+    off by 0.1-1.5 % (2 of 300 on the u-shape, 4 on the crawler). The boundary-closure check
+    (area-weighted normals summing to zero) now sends those to Qhull."""
+    from graspkit.assets import bundled_database
+    from graspkit.database import GraspDatabase
+
+    db = GraspDatabase.load(bundled_database(name))
+    rng = np.random.default_rng(123)
+    pts, nrm = np.asarray(db.candidates.points), np.asarray(db.candidates.normals)
+    ia, ib = rng.integers(0, len(pts), 300), rng.integers(0, len(pts), 300)
+    q = db.quality_config
+    W = wrench_basis(np.concatenate([pts[ia], pts[ib]], 1), -np.concatenate([nrm[ia], nrm[ib]], 1),
+                     np.asarray(db.meta["center_of_mass"]), float(db.meta["rho"]),
+                     QualityConfig(mu=q.mu, edges=q.edges, soft_mu=q.soft_mu))  # fmt: skip
+    res = hull.solve(W, volume=True)
+    ref = np.array([qhull.qhull_volume(w) for w in W])
+    np.testing.assert_allclose(res.volume, ref, rtol=RTOL, atol=0.0)
+    assert res.fallback.mean() < 0.1

@@ -16,7 +16,8 @@ The same machinery certifies every facet (the full hull, for the volume) or the 
 the rays of a task wrench set (the task metric). ``norm="linf"`` uses the support function of the
 Minkowski sum ``⊕_i conv({0} ∪ W_i)`` instead of building its ``(P + 1)^k`` points. Any detected
 inconsistency (a facet plane on the wrong side of the interior point, a horizon 3-face met only
-once, an exhausted workspace) sends that grasp to scipy's Qhull (:mod:`graspkit.quality.qhull`).
+once, a full hull whose boundary does not close, an exhausted workspace) sends that grasp to
+scipy's Qhull (:mod:`graspkit.quality.qhull`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ PLATEAU = 1e-9
 #: wrenches affinely flat (no 6-D hull: ε = volume = 0) below this relative spread
 RANK_TOLERANCE = 1e-10
 FC_TOLERANCE = qhull.FC_TOLERANCE
+#: the volume is trusted when the area-weighted facet normals sum to at most this fraction of
+#: the boundary's area (a closed boundary sums to zero)
+CLOSURE_TOLERANCE = 1e-9
 #: Frank–Wolfe separation pre-test iterations; 0 = off: the ε search settles ε = 0 itself as soon
 #: as a support falls below the force-closure tolerance, and 24 pre-test iterations separated only
 #: 89 of 326 non-force-closure duals while costing ~1.8 µs on every force-closure one (measured)
@@ -752,12 +756,27 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
         for e in range(ST[9]):
             STACK[n] = IW[e, 4]
             n += 1
+    # the facets of a closed boundary have area-weighted normals summing to zero (divergence
+    # theorem); overlapping or missing facets, which the local checks can miss where many
+    # wrenches are coplanar, leave a sum of 1e-5 to 1e-2 of the area against 1e-15 otherwise
     vol = 0.0
+    area = 0.0
+    flux = q  # the support point is not needed any more: its 6 slots hold the sum
+    for r in range(6):
+        flux[r] = 0.0
     for f in range(ST[1]):
         if FLAG[f] != 0:
             if FAR[f] < 0.0 and not _plane(VX, FV, FN, FO, FAR, C0, f, SD, SV, SY):
                 return FAILED, 0.0
             vol += -_dist(FN, FO, f, C0) * FAR[f] / 6.0
+            area += FAR[f]
+            for r in range(6):
+                flux[r] += FAR[f] * FN[f, r]
+    gap = 0.0
+    for r in range(6):
+        gap += flux[r] * flux[r]
+    if not math.sqrt(gap) <= CLOSURE_TOLERANCE * area:
+        return FAILED, 0.0
     return OK, vol
 
 
