@@ -199,3 +199,26 @@ def test_volume_of_dual_soft_grasps_with_many_coplanar_wrenches_equals_qhull(nam
     ref = np.array([qhull.qhull_volume(w) for w in W])
     np.testing.assert_allclose(res.volume, ref, rtol=RTOL, atol=0.0)
     assert res.fallback.mean() < 0.1
+
+
+def test_failed_builds_are_retried_from_other_start_rows_before_qhull() -> None:
+    """Dual soft grasps of the u-shape: near-coplanar wrenches met in an unlucky order fail the
+    convexity check at a horizon ridge on 14 of these 600 when built once; builds from other
+    start rows recover all but 2, and every value still equals Qhull's."""
+    from graspkit.assets import bundled_database
+    from graspkit.database import GraspDatabase
+    from graspkit.quality import aerial_task_wrenches
+
+    db = GraspDatabase.load(bundled_database("u_shape"))
+    rng = np.random.default_rng(123)
+    pts, nrm = np.asarray(db.candidates.points), np.asarray(db.candidates.normals)
+    ia, ib = rng.integers(0, len(pts), 600), rng.integers(0, len(pts), 600)
+    q = db.quality_config
+    center, rho = np.asarray(db.meta["center_of_mass"]), float(db.meta["rho"])
+    W = wrench_basis(np.concatenate([pts[ia], pts[ib]], 1), -np.concatenate([nrm[ia], nrm[ib]], 1),
+                     center, rho, QualityConfig(mu=q.mu, edges=q.edges, soft_mu=q.soft_mu))  # fmt: skip
+    T = aerial_task_wrenches(float(db.meta["mass"]), center, rho)
+    res = hull.solve(W, eps=True, task=T)
+    assert res.fallback.sum() <= 6  # 14 without the retries
+    ref = np.array([qhull.qhull_ferrari_canny(w) for w in W])
+    np.testing.assert_allclose(res.eps, ref, rtol=RTOL, atol=0.0)

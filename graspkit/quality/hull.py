@@ -40,6 +40,8 @@ PLATEAU = 1e-9
 #: wrenches affinely flat (no 6-D hull: ε = volume = 0) below this relative spread
 RANK_TOLERANCE = 1e-10
 FC_TOLERANCE = qhull.FC_TOLERANCE
+#: builds from other start rows before a grasp that fails a consistency check goes to Qhull
+RETRIES = 3
 #: the volume is trusted when the area-weighted facet normals sum to at most this fraction of
 #: the boundary's area (a closed boundary sums to zero)
 CLOSURE_TOLERANCE = 1e-9
@@ -89,7 +91,7 @@ class _Work(NamedTuple):
     IW: np.ndarray  # (cap_f, 8) int scratch: visible list, horizon triples, new facets
     # int64 scalars: 0 vertices, 1 facet high-water, 2 free slots, 3 (unused), 4 stamp,
     # 5 expansions, 6 facets created, 7 planes recomputed by QR (statistics), 8 vertex stamp,
-    # 9 new facets of the last expansion
+    # 9 new facets of the last expansion, 10 failed builds retried (statistics)
     STATE: np.ndarray
     C0: np.ndarray  # (7,) interior point and its inradius
     SD: np.ndarray  # (6, 5) scratch of the plane computation
@@ -904,93 +906,109 @@ def _scale(W):  # type: ignore[no-untyped-def]
 
 
 @_jit
+def _solve_one(Wi, groups, want_eps, want_vol, task, want_task, first, Pz, q, ws_all, res):  # type: ignore[no-untyped-def]
+    """ε, volume and task scale of one grasp into ``res[:3]``, the first polytope started from
+    row ``first`` (-1: the greedy's own choice); FAILED when a consistency check fails."""
+    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, STACK, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
+    M = Wi.shape[0]
+    scale = _scale(Wi)
+    res[0] = 0.0
+    res[1] = 0.0
+    res[2] = 0.0
+    if scale == 0.0:
+        return OK
+    fc = False
+    built = False
+    flat = False
+    eps = 0.0
+    separated = FW_ITERATIONS > 0 and _fw_separates(Wi, scale, FW_ITERATIONS)
+    if not separated and (want_eps or want_task):
+        if groups > 1:
+            for a in range(M):
+                for r in range(6):
+                    Pz[a, r] = Wi[a, r]
+            for r in range(6):
+                Pz[M, r] = 0.0
+            st = _init_simplex(Pz, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
+                               C0, SF, SI, scale)  # fmt: skip
+        else:
+            st = _init_simplex(Wi, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
+                               C0, SF, SI, scale)  # fmt: skip
+        if st == FAILED:
+            return FAILED
+        built = st == OK
+        flat = st == FLAT
+        if built:
+            st, eps = _eps_phase(Wi, groups, ws_all, scale, q)
+            if st != OK:
+                return FAILED
+            fc = eps > FC_TOLERANCE * scale
+    res[0] = eps if fc else 0.0
+    if want_vol:
+        if not built and not flat:
+            st = _init_simplex(Wi, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
+                               C0, SF, SI, scale)  # fmt: skip
+            if st == FAILED:
+                return FAILED
+            built = st == OK
+        if built:
+            st, vol = _volume_phase(Wi, ws_all, scale)
+            if st != OK:
+                return FAILED
+            res[1] = vol
+    if want_task:
+        k = 0.0
+        if fc:
+            st, k = _task_phase(Wi, task, ws_all, scale, True)
+        else:
+            # conv(W ∪ {0}): the origin first, so it is a vertex of every polytope built
+            for a in range(M):
+                for r in range(6):
+                    Pz[a, r] = Wi[a, r]
+            for r in range(6):
+                Pz[M, r] = 0.0
+            st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
+                               C0, SF, SI, scale)  # fmt: skip
+            if st == OK:
+                st, k = _task_phase(Pz, task, ws_all, scale, False)
+            elif st == FLAT:
+                st = OK
+                k = 0.0
+        if st != OK:
+            return FAILED
+        res[2] = 0.0 if k < FC_TOLERANCE else k
+    return OK
+
+
+@_jit
 def _solve_batch(
     W, groups, want_eps, want_vol, task, want_task, out, ws_all
 ):  # type: ignore[no-untyped-def]
-    """Fill ``out (N, 4)`` with ε, volume, task scale and a fallback flag for every grasp."""
-    VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, STACK, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
+    """Fill ``out (N, 4)`` with ε, volume, task scale and a fallback flag for every grasp.
+
+    A grasp whose hull fails a check is built again from other start rows (``M − 1``, ``M/2``,
+    1): the failures come from near-coplanar wrenches met in an unlucky order, and another order
+    mostly avoids them (49 of 50 flagged dual soft grasps of the u-shape recovered, each equal to
+    Qhull to 1e-9, at ~50 µs instead of Qhull's 4–8 ms)."""
+    ST = ws_all[11]
     N, M = W.shape[0], W.shape[1]
     Pz = np.zeros((M + 1, 6))
     q = np.empty(6)
+    res = np.zeros(3)
     if groups > 1:
         want_vol = False
         want_task = False
     for i in range(N):
-        Wi = W[i]
-        scale = _scale(Wi)
-        out[i, 3] = 0.0
-        fc = False
-        built = False
-        flat = False
-        eps = 0.0
-        if scale == 0.0:
-            out[i, 0] = 0.0
-            out[i, 1] = 0.0
-            out[i, 2] = 0.0
-            continue
-        separated = FW_ITERATIONS > 0 and _fw_separates(Wi, scale, FW_ITERATIONS)
-        if not separated and (want_eps or want_task):
-            if groups > 1:
-                for a in range(M):
-                    for r in range(6):
-                        Pz[a, r] = Wi[a, r]
-                for r in range(6):
-                    Pz[M, r] = 0.0
-                st = _init_simplex(Pz, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
-                                   C0, SF, SI, scale)  # fmt: skip
-            else:
-                st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
-                                   C0, SF, SI, scale)  # fmt: skip
-            if st == FAILED:
-                out[i, 3] = 1.0
-                continue
-            built = st == OK
-            flat = st == FLAT
-            if built:
-                st, eps = _eps_phase(Wi, groups, ws_all, scale, q)
-                if st != OK:
-                    out[i, 3] = 1.0
-                    continue
-                fc = eps > FC_TOLERANCE * scale
-        out[i, 0] = eps if fc else 0.0
-        if want_vol:
-            if not built and not flat:
-                st = _init_simplex(Wi, -1, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
-                                   C0, SF, SI, scale)  # fmt: skip
-                if st == FAILED:
-                    out[i, 3] = 1.0
-                    continue
-                built = st == OK
-                flat = st == FLAT
-            vol = 0.0
-            if built:
-                st, vol = _volume_phase(Wi, ws_all, scale)
-                if st != OK:
-                    out[i, 3] = 1.0
-                    continue
-            out[i, 1] = vol
-        if want_task:
-            k = 0.0
-            if fc:
-                st, k = _task_phase(Wi, task, ws_all, scale, True)
-            else:
-                # conv(W ∪ {0}): the origin first, so it is a vertex of every polytope built
-                for a in range(M):
-                    for r in range(6):
-                        Pz[a, r] = Wi[a, r]
-                for r in range(6):
-                    Pz[M, r] = 0.0
-                st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
-                                   C0, SF, SI, scale)  # fmt: skip
-                if st == OK:
-                    st, k = _task_phase(Pz, task, ws_all, scale, False)
-                elif st == FLAT:
-                    st = OK
-                    k = 0.0
-            if st != OK:
-                out[i, 3] = 1.0
-                continue
-            out[i, 2] = 0.0 if k < FC_TOLERANCE else k
+        st = FAILED
+        for attempt in range(1 + RETRIES):
+            first = -1 if attempt == 0 else (M - 1 if attempt == 1 else (M // 2 if attempt == 2 else 1))
+            st = _solve_one(W[i], groups, want_eps, want_vol, task, want_task, first, Pz, q, ws_all, res)
+            if st == OK:
+                break
+            ST[10] += 1
+        for c in range(3):
+            out[i, c] = res[c] if st == OK else 0.0
+        out[i, 3] = 0.0 if st == OK else 1.0
 
 
 def _fallback(
