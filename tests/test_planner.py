@@ -160,6 +160,33 @@ def test_dual_grasps_are_in_force_closure_by_qhull() -> None:
         assert eps == pytest.approx(grasp.ferrari_canny, rel=1e-6)
 
 
+@pytest.mark.parametrize("robot_name", ["aerial_dual_arm_4dof", "aerial_dual_arm_6dof"])
+def test_dual_grasp_task_metric_is_qhulls_for_the_top_grasps(robot_name: str) -> None:
+    """The task metric of the ranked grasps by scipy's Qhull over their four contacts, with the
+    aerial task set under the plan's gravity. The 6-DoF plan once ranked a grasp first whose
+    task value was 0.833 instead of 0.002 (a kernel climb stopped on a rounding plateau), which
+    also set the plan's task scale."""
+    from graspkit.quality import aerial_task_wrenches
+    from graspkit.quality.qhull import qhull_task_metric
+
+    plan = _plan(robot_name)
+    db = plan.db
+    qc = db.quality_config
+    config = QualityConfig(mu=qc.mu, edges=qc.edges, soft_mu=qc.soft_mu)
+    center, rho = np.asarray(db.meta["center_of_mass"]), float(db.meta["rho"])
+    g_object = plan.T_body_object[:3, :3].T @ np.asarray(plan.config.gravity_body)
+    T = aerial_task_wrenches(float(db.meta["mass"]), center, rho, gravity=g_object,
+                             max_acceleration=plan.config.max_acceleration)  # fmt: skip
+    best = max(plan.grasps, key=lambda g: g.task)
+    for grasp in [*plan.grasps[:10], best]:
+        idx = [g.candidate for g in grasp.arms.values()]
+        P = np.concatenate([db.candidates.points[i] for i in idx])[None]
+        N = -np.concatenate([db.candidates.normals[i] for i in idx])[None]
+        W = wrench_basis(P, N, center, rho, config)
+        assert qhull_task_metric(W[0], T) == pytest.approx(grasp.task, rel=1e-6)
+    assert plan.scales[1] >= best.task
+
+
 def test_dual_grasp_contacts_are_distinct() -> None:
     plan = _plan()
     pts = plan.db.candidates.points
