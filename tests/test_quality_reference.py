@@ -195,10 +195,24 @@ def test_volume_of_dual_soft_grasps_with_many_coplanar_wrenches_equals_qhull(nam
     W = wrench_basis(np.concatenate([pts[ia], pts[ib]], 1), -np.concatenate([nrm[ia], nrm[ib]], 1),
                      np.asarray(db.meta["center_of_mass"]), float(db.meta["rho"]),
                      QualityConfig(mu=q.mu, edges=q.edges, soft_mu=q.soft_mu))  # fmt: skip
-    res = hull.solve(W, volume=True)
     ref = np.array([qhull.qhull_volume(w) for w in W])
-    np.testing.assert_allclose(res.volume, ref, rtol=RTOL, atol=0.0)
-    assert res.fallback.mean() < 0.1
+    # alone, and after the ε search on the same polytope (the database build's call): there a
+    # support that was already a vertex had once been inserted again (u-shape grasp 222, +1.1 %)
+    for res in (hull.solve(W, volume=True), hull.solve(W, eps=True, volume=True)):
+        np.testing.assert_allclose(res.volume, ref, rtol=RTOL, atol=0.0)
+        assert res.fallback.mean() < 0.1
+
+
+@pytest.mark.parametrize("scale", [1e-35, 1e35])
+def test_volume_and_epsilon_scale_with_the_wrenches(scale: float) -> None:
+    """The hull's tolerances are relative: scaled wrenches give ε · s and volume · s⁶ without a
+    fallback (the closure check once squared a sum ~ s⁵ and overflowed above s ≈ 1e33)."""
+    W = np.random.default_rng(0).normal(size=(20, 24, 6))
+    unit = hull.solve(W, eps=True, volume=True)
+    res = hull.solve(W * scale, eps=True, volume=True)
+    assert not res.fallback.any()
+    np.testing.assert_allclose(res.eps, unit.eps * scale, rtol=1e-12)
+    np.testing.assert_allclose(res.volume, unit.volume * scale**6, rtol=1e-12)
 
 
 def test_failed_builds_are_retried_from_other_start_rows_before_qhull() -> None:

@@ -29,6 +29,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from graspkit.errors import ConfigError
 from graspkit.quality import qhull
 from graspkit.typed import FloatArray
 
@@ -50,7 +51,8 @@ CLOSURE_TOLERANCE = 1e-9
 #: 89 of 326 non-force-closure duals while costing ~1.8 µs on every force-closure one (measured)
 FW_ITERATIONS = 0
 
-OK, FLAT, FAILED = 0, 1, 2
+#: FULL: the workspace ran out (another start would not help); FAILED: a consistency check failed
+OK, FLAT, FAILED, FULL = 0, 1, 2, 3
 
 # error_model="numpy": a division by zero gives inf/nan instead of a branch to raise (every such
 # case is guarded or checked afterwards), which takes a test off every division in the hot loops
@@ -90,8 +92,9 @@ class _Work(NamedTuple):
     STACK: np.ndarray  # (4 cap_f,) facets still to certify (full hull for the volume)
     IW: np.ndarray  # (cap_f, 8) int scratch: visible list, horizon triples, new facets
     # int64 scalars: 0 vertices, 1 facet high-water, 2 free slots, 3 (unused), 4 stamp,
-    # 5 expansions, 6 facets created, 7 planes recomputed by QR (statistics), 8 vertex stamp,
-    # 9 new facets of the last expansion, 10 failed builds retried (statistics)
+    # 5 expansions, 6 facets created, 7 planes recomputed by QR (statistics), 8 (unused),
+    # 9 new facets of the last expansion, 10 rebuilds from another start (statistics),
+    # 12 polytope stamp of the rows that are vertices
     STATE: np.ndarray
     C0: np.ndarray  # (7,) interior point and its inradius
     SD: np.ndarray  # (6, 5) scratch of the plane computation
@@ -147,7 +150,8 @@ def _cached_workspace(capacity: tuple[int, int]) -> tuple[np.ndarray, ...]:
 
 @_inline
 def _support(W, groups, d, q):  # type: ignore[no-untyped-def]
-    """Support value along ``d`` and its point ``q`` (L1: max over rows; groups > 1: Minkowski)."""
+    """Support value along ``d``, its point ``q`` and row (L1: max over rows; groups > 1: the
+    Minkowski sum, row -1)."""
     M = W.shape[0]
     if groups == 1:
         best = -np.inf
@@ -161,7 +165,7 @@ def _support(W, groups, d, q):  # type: ignore[no-untyped-def]
                 arg = i
         for r in range(6):
             q[r] = W[arg, r]
-        return best
+        return best, arg
     P = M // groups
     total = 0.0
     for r in range(6):
@@ -180,7 +184,7 @@ def _support(W, groups, d, q):  # type: ignore[no-untyped-def]
             total += best
             for r in range(6):
                 q[r] += W[arg, r]
-    return total
+    return total, -1
 
 
 @_inline
@@ -464,6 +468,28 @@ def _init_simplex(
     return OK
 
 
+@_inline
+def _is_new_vertex(ROWS, ST, row):  # type: ignore[no-untyped-def]
+    """Mark input row ``row`` as a vertex of the current polytope (stamp ``ST[12]``); False if it
+    is one already: a support beyond a facet by more than the tolerance that is already a vertex
+    means planes that disagree with their vertices (seen on slivers of near-coplanar wrenches,
+    where the polytope then double-covered a face and the volume was off by 1 %)."""
+    if row < 0:
+        return True  # a Minkowski-sum point (L∞) is not an input row
+    if ROWS[row] == ST[12]:
+        return False
+    ROWS[row] = ST[12]
+    return True
+
+
+@_inline
+def _mark_start(ROWS, SI, ST):  # type: ignore[no-untyped-def]
+    """A new polytope: a new stamp, and its 7 start rows (``SI[13:20]``) marked as vertices."""
+    ST[12] += 1
+    for j in range(7):
+        ROWS[SI[13 + j]] = ST[12]
+
+
 @_jit_no_nrt
 def _expand(
     f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, IW, ST, C0, SD, SV, SY,
@@ -476,7 +502,7 @@ def _expand(
     """
     vq = ST[0]
     if vq >= VX.shape[0]:
-        return FAILED
+        return FULL
     for r in range(6):
         VX[vq, r] = q[r]
     ST[0] += 1
@@ -494,7 +520,7 @@ def _expand(
         g = IW[head, 0]
         head += 1
         if nvis + 6 > cap or nhor + 6 > cap:
-            return FAILED
+            return FULL
         # written without branches on the data (selects and unconditional stores): which
         # neighbours are visible is as good as random, and mispredicted branches here cost
         # more than the arithmetic
@@ -527,7 +553,7 @@ def _expand(
         else:
             nf = ST[1]
             if nf >= FLAG.shape[0]:
-                return FAILED
+                return FULL
             ST[1] += 1
         FLAG[nf] = 1
         IW[e, 4] = nf
@@ -601,7 +627,7 @@ def _expand(
     # is keyed by the XOR of fixed random 64-bit codes of its vertices (order-free, no sorting)
     # in an open-addressing table whose entries are valid for this expansion's stamp only.
     if 10 * nhor > HASH.shape[0]:
-        return FAILED
+        return FULL
     # only a part of the table sized to the horizon is used: a few kB stay in L1 over the probes
     tsize = 256
     while tsize < 16 * nhor and tsize < HASH.shape[0]:
@@ -692,10 +718,10 @@ def _fw_separates(W, scale, iterations):  # type: ignore[no-untyped-def]
 
 
 @_jit_no_nrt
-def _eps_phase(W, groups, ws_all, scale, q):  # type: ignore[no-untyped-def]
+def _eps_phase(W, groups, ws_all, scale, q, ROWS):  # type: ignore[no-untyped-def]
     """ε by the origin-directed search: the facet of smallest offset is found by a scan of the
-    offsets (a few hundred facets: a branch-free minimum costs less than keeping a heap of every
-    new facet), its support decides. A support below the force-closure tolerance settles ε = 0 at
+    offsets (a few hundred facets: the scan costs less than keeping every new facet in a heap),
+    its support decides. A support below the force-closure tolerance settles ε = 0 at
     once: ε <= h(n) for every unit n when the origin is inside, and h(n) < 0 separates it
     otherwise."""
     VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, STACK, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
@@ -713,21 +739,23 @@ def _eps_phase(W, groups, ws_all, scale, q):  # type: ignore[no-untyped-def]
             break
         if FLAG[f] & 2:
             return OK, FO[f]
-        h = _support(W, groups, FN[f], q)
+        h, row = _support(W, groups, FN[f], q)
         if h - FO[f] <= tol:
             FLAG[f] |= 2
             return OK, FO[f]
         if h <= fc_tol:
             return OK, 0.0
+        if not _is_new_vertex(ROWS, ST, row):
+            return FAILED, 0.0
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, IW,
                      ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
         if st != OK:
             return st, 0.0
-    return FAILED, 0.0
+    return FULL, 0.0
 
 
 @_jit
-def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
+def _volume_phase(W, ws_all, scale, ROWS):  # type: ignore[no-untyped-def]
     VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, STACK, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
     q = np.empty(6)
     tol = TOLERANCE * scale
@@ -737,7 +765,7 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
     for f in range(ST[1]):
         if FLAG[f] == 1:
             if n >= STACK.shape[0]:
-                return FAILED, 0.0
+                return FULL, 0.0
             STACK[n] = f
             n += 1
     while n > 0:
@@ -745,16 +773,18 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
         f = STACK[n]
         if FLAG[f] != 1:
             continue  # deleted or certified since it was pushed
-        h = _support(W, 1, FN[f], q)
+        h, row = _support(W, 1, FN[f], q)
         if h - FO[f] <= tol:
             FLAG[f] |= 2
             continue
+        if not _is_new_vertex(ROWS, ST, row):
+            return FAILED, 0.0
         st = _expand(f, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, IW,
                      ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
         if st != OK:
             return st, 0.0
         if n + ST[9] > STACK.shape[0]:
-            return FAILED, 0.0
+            return FULL, 0.0
         for e in range(ST[9]):
             STACK[n] = IW[e, 4]
             n += 1
@@ -776,8 +806,9 @@ def _volume_phase(W, ws_all, scale):  # type: ignore[no-untyped-def]
                 flux[r] += FAR[f] * FN[f, r]
     gap = 0.0
     for r in range(6):
-        gap += flux[r] * flux[r]
-    if not math.sqrt(gap) <= CLOSURE_TOLERANCE * area:
+        rel = flux[r] / area  # area ~ scale⁵: squaring the raw sum would overflow or underflow
+        gap += rel * rel
+    if not math.sqrt(gap) <= CLOSURE_TOLERANCE:
         return FAILED, 0.0
     return OK, vol
 
@@ -836,7 +867,7 @@ def _climb(cur, task, j, FN, FO, FNB, MARK, IW, ST):  # type: ignore[no-untyped-
 
 
 @_jit
-def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
+def _task_phase(W, task, ws_all, scale, walk, ROWS):  # type: ignore[no-untyped-def]
     """Largest k with k·t inside the hull for every row t; the origin must be in the polytope.
 
     The facet a ray hits maximises the gauge ``n·t / o``, a linear function of the polar
@@ -880,10 +911,12 @@ def _task_phase(W, task, ws_all, scale, walk):  # type: ignore[no-untyped-def]
                 break  # a zero task row
             if FLAG[bf] & 2:
                 break
-            h = _support(W, 1, FN[bf], q)
+            h, row = _support(W, 1, FN[bf], q)
             if h - FO[bf] <= tol:
                 FLAG[bf] |= 2
                 break
+            if not _is_new_vertex(ROWS, ST, row):
+                return FAILED, 0.0
             st = _expand(bf, q, VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, IW,
                          ST, C0, SD, SV, SY, VKEY, HASH, scale)  # fmt: skip
             if st != OK:
@@ -906,9 +939,12 @@ def _scale(W):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _solve_one(Wi, groups, want_eps, want_vol, task, want_task, first, Pz, q, ws_all, res):  # type: ignore[no-untyped-def]
+def _solve_one(Wi, groups, want_eps, want_vol, task, want_task, first, may_be_flat, Pz, q, ROWS,
+               ws_all, res):  # type: ignore[no-untyped-def]  # fmt: skip
     """ε, volume and task scale of one grasp into ``res[:3]``, the first polytope started from
-    row ``first`` (-1: the greedy's own choice); FAILED when a consistency check fails."""
+    row ``first`` (-1: the greedy's own choice). Returns FAILED when a consistency check fails
+    (or, with ``may_be_flat`` False, when this start finds the rows flat: an earlier start did
+    not), FULL when the workspace runs out."""
     VX, FV, FNB, FN, FO, FAR, FLAG, MARK, FREE, STACK, IW, ST, C0, SD, SV, SY, VKEY, HASH, SF, SI = ws_all
     M = Wi.shape[0]
     scale = _scale(Wi)
@@ -934,32 +970,35 @@ def _solve_one(Wi, groups, want_eps, want_vol, task, want_task, first, Pz, q, ws
         else:
             st = _init_simplex(Wi, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
                                C0, SF, SI, scale)  # fmt: skip
-        if st == FAILED:
+        if st == FAILED or (st == FLAT and not may_be_flat):
             return FAILED
         built = st == OK
         flat = st == FLAT
         if built:
-            st, eps = _eps_phase(Wi, groups, ws_all, scale, q)
+            _mark_start(ROWS, SI, ST)
+            st, eps = _eps_phase(Wi, groups, ws_all, scale, q, ROWS)
             if st != OK:
-                return FAILED
+                return st
             fc = eps > FC_TOLERANCE * scale
     res[0] = eps if fc else 0.0
     if want_vol:
         if not built and not flat:
             st = _init_simplex(Wi, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
                                C0, SF, SI, scale)  # fmt: skip
-            if st == FAILED:
+            if st == FAILED or (st == FLAT and not may_be_flat):
                 return FAILED
             built = st == OK
+            if built:
+                _mark_start(ROWS, SI, ST)
         if built:
-            st, vol = _volume_phase(Wi, ws_all, scale)
+            st, vol = _volume_phase(Wi, ws_all, scale, ROWS)
             if st != OK:
-                return FAILED
+                return st
             res[1] = vol
     if want_task:
         k = 0.0
         if fc:
-            st, k = _task_phase(Wi, task, ws_all, scale, True)
+            st, k = _task_phase(Wi, task, ws_all, scale, True, ROWS)
         else:
             # conv(W ∪ {0}): the origin first, so it is a vertex of every polytope built
             for a in range(M):
@@ -970,12 +1009,13 @@ def _solve_one(Wi, groups, want_eps, want_vol, task, want_task, first, Pz, q, ws
             st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
                                C0, SF, SI, scale)  # fmt: skip
             if st == OK:
-                st, k = _task_phase(Pz, task, ws_all, scale, False)
+                _mark_start(ROWS, SI, ST)
+                st, k = _task_phase(Pz, task, ws_all, scale, False, ROWS)
             elif st == FLAT:
                 st = OK
                 k = 0.0
         if st != OK:
-            return FAILED
+            return st
         res[2] = 0.0 if k < FC_TOLERANCE else k
     return OK
 
@@ -988,13 +1028,15 @@ def _solve_batch(
 
     A grasp whose hull fails a check is built again from other start rows (``M − 1``, ``M/2``,
     1): the failures come from near-coplanar wrenches met in an unlucky order, and another order
-    mostly avoids them (49 of 50 flagged dual soft grasps of the u-shape recovered, each equal to
-    Qhull to 1e-9, at ~50 µs instead of Qhull's 4–8 ms)."""
+    mostly avoids them (on 600 dual soft grasps of the u-shape, ε and task: 14 flagged once
+    built, 2 after the rebuilds, every value equal to Qhull to 1e-9; a rebuild costs ~50 µs,
+    Qhull 4–8 ms). A grasp that exhausts the workspace is not rebuilt."""
     ST = ws_all[11]
     N, M = W.shape[0], W.shape[1]
     Pz = np.zeros((M + 1, 6))
     q = np.empty(6)
     res = np.zeros(3)
+    ROWS = np.zeros(M + 1, np.int64)  # stamp ST[12] on the rows that are vertices of the polytope
     if groups > 1:
         want_vol = False
         want_task = False
@@ -1002,8 +1044,9 @@ def _solve_batch(
         st = FAILED
         for attempt in range(1 + RETRIES):
             first = -1 if attempt == 0 else (M - 1 if attempt == 1 else (M // 2 if attempt == 2 else 1))
-            st = _solve_one(W[i], groups, want_eps, want_vol, task, want_task, first, Pz, q, ws_all, res)
-            if st == OK:
+            st = _solve_one(W[i], groups, want_eps, want_vol, task, want_task, first, attempt == 0,
+                            Pz, q, ROWS, ws_all, res)  # fmt: skip
+            if st != FAILED or attempt == RETRIES:
                 break
             ST[10] += 1
         for c in range(3):
@@ -1041,6 +1084,10 @@ def solve(
     ``fallback``.
     """
     W = np.ascontiguousarray(W, dtype=np.float64)
+    if W.ndim != 3 or W.shape[2] != 6:
+        raise ConfigError("W", f"expected wrenches of shape (N, M, 6), got {W.shape}")
+    if groups < 1 or W.shape[1] % groups:
+        raise ConfigError("groups", f"the contact count must divide M={W.shape[1]}, got {groups}")
     N = len(W)
     out = np.zeros((N, 4))
     T = np.zeros((1, 6)) if task is None else np.ascontiguousarray(task, dtype=np.float64)
