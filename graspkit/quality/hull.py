@@ -938,6 +938,17 @@ def _scale(W):  # type: ignore[no-untyped-def]
     return math.sqrt(s)
 
 
+@_inline
+def _with_origin(Wi, Pz):  # type: ignore[no-untyped-def]
+    """``Pz`` = the rows of ``Wi`` and the origin after them."""
+    M = Wi.shape[0]
+    for a in range(M):
+        for r in range(6):
+            Pz[a, r] = Wi[a, r]
+    for r in range(6):
+        Pz[M, r] = 0.0
+
+
 @_jit
 def _solve_one(Wi, groups, want_eps, want_vol, task, want_task, first, may_be_flat, Pz, q, ROWS,
                ws_all, res):  # type: ignore[no-untyped-def]  # fmt: skip
@@ -960,11 +971,7 @@ def _solve_one(Wi, groups, want_eps, want_vol, task, want_task, first, may_be_fl
     separated = FW_ITERATIONS > 0 and _fw_separates(Wi, scale, FW_ITERATIONS)
     if not separated and (want_eps or want_task):
         if groups > 1:
-            for a in range(M):
-                for r in range(6):
-                    Pz[a, r] = Wi[a, r]
-            for r in range(6):
-                Pz[M, r] = 0.0
+            _with_origin(Wi, Pz)
             st = _init_simplex(Pz, first, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
                                C0, SF, SI, scale)  # fmt: skip
         else:
@@ -1001,11 +1008,7 @@ def _solve_one(Wi, groups, want_eps, want_vol, task, want_task, first, may_be_fl
             st, k = _task_phase(Wi, task, ws_all, scale, True, ROWS)
         else:
             # conv(W ∪ {0}): the origin first, so it is a vertex of every polytope built
-            for a in range(M):
-                for r in range(6):
-                    Pz[a, r] = Wi[a, r]
-            for r in range(6):
-                Pz[M, r] = 0.0
+            _with_origin(Wi, Pz)
             st = _init_simplex(Pz, M, VX, FV, FNB, FN, FO, FAR, FLAG, FREE, ST,
                                C0, SF, SI, scale)  # fmt: skip
             if st == OK:
