@@ -2,8 +2,9 @@
 
 For each grasp (``M`` wrenches in 6-D) the compiled kernel
 
-1. runs a few Frank–Wolfe iterations toward the point of ``conv(W)`` nearest the origin; any
-   iterate ``x`` with ``min_i x·w_i > 0`` separates the origin from the hull, so ε = 0 exactly;
+1. optionally (``FW_ITERATIONS``, off: the search below settles ε = 0 itself) runs a few
+   Frank–Wolfe iterations toward the point of ``conv(W)`` nearest the origin; any iterate ``x``
+   with ``min_i x·w_i > 0`` separates the origin from the hull, so ε = 0 exactly;
 2. otherwise builds the hull incrementally, *directed by the query*: from a simplex of 7 affinely
    independent wrenches it repeatedly takes the facet of smallest offset ``o`` (signed distance
    of its plane from the origin), asks the support ``h = max_i n·w_i`` along its normal and, if
@@ -14,10 +15,12 @@ For each grasp (``M`` wrenches in 6-D) the compiled kernel
 
 The same machinery certifies every facet (the full hull, for the volume) or the facets hit by
 the rays of a task wrench set (the task metric). ``norm="linf"`` uses the support function of the
-Minkowski sum ``⊕_i conv({0} ∪ W_i)`` instead of building its ``(P + 1)^k`` points. Any detected
-inconsistency (a facet plane on the wrong side of the interior point, a horizon 3-face met only
-once, a full hull whose boundary does not close, an exhausted workspace) sends that grasp to
-scipy's Qhull (:mod:`graspkit.quality.qhull`).
+Minkowski sum ``⊕_i conv({0} ∪ W_i)`` instead of building its ``(P + 1)^k`` points. A detected
+inconsistency (a facet plane on the wrong side of the interior point, a far vertex in front of a
+new facet, a horizon 3-face met only once, a support that is already a vertex, a full hull whose
+boundary does not close) has the grasp built again from other start rows; what still fails, and
+an exhausted workspace, goes to scipy's Qhull (:mod:`graspkit.quality.qhull`). The kernel is
+IEEE-exact (no ``fastmath``): results do not depend on the CPU's vector width.
 """
 
 from __future__ import annotations
