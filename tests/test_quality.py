@@ -414,3 +414,23 @@ def test_worked_example_of_docs_quality_md() -> None:
     np.testing.assert_allclose(required_normal_force(q.task), 11.81, rtol=1e-9)
     W = wrench_basis(p, n, np.zeros(3), 0.1, QualityConfig(mu=0.5))
     np.testing.assert_allclose(withstood_acceleration(W, 0.5, 20.0), 10.19, rtol=1e-9)
+
+
+def test_the_hull_kernel_refuses_malformed_input_by_name() -> None:
+    """A NaN wrench would be silently skipped by the support queries and an inf one give ε = 0;
+    a group count must be a whole divisor of M; task wrenches are (K, 6)."""
+    from graspkit.quality import hull
+
+    W = np.random.default_rng(0).normal(size=(3, 24, 6))
+    bad = W.copy()
+    bad[1, 5, 2] = np.nan
+    for kwargs, field in (
+        (dict(W=bad, eps=True), "W"),
+        (dict(W=W[..., :5], eps=True), "W"),
+        (dict(W=W, eps=True, groups=5), "groups"),
+        (dict(W=W, eps=True, groups=2.5), "groups"),
+        (dict(W=W, task=np.ones((4, 3))), "task"),
+    ):
+        with pytest.raises(ConfigError) as err:
+            hull.solve(**kwargs)
+        assert err.value.field == field

@@ -473,7 +473,8 @@ def _init_simplex(
 
 @_inline
 def _is_new_vertex(ROWS, ST, row):  # type: ignore[no-untyped-def]
-    """Mark input row ``row`` as a vertex of the current polytope (stamp ``ST[12]``); False if it
+    """Mark row ``row`` of the point set (``W``, or ``Pz`` for the task polytope with the origin)
+    as a vertex of the current polytope (stamp ``ST[12]``); False if it
     is one already: a support beyond a facet by more than the tolerance that is already a vertex
     means planes that disagree with their vertices (seen on slivers of near-coplanar wrenches,
     where the polytope then double-covered a face and the volume was off by 1 %)."""
@@ -1092,17 +1093,22 @@ def solve(
     W = np.ascontiguousarray(W, dtype=np.float64)
     if W.ndim != 3 or W.shape[2] != 6:
         raise ConfigError("W", f"expected wrenches of shape (N, M, 6), got {W.shape}")
-    if groups < 1 or W.shape[1] % groups:
-        raise ConfigError("groups", f"the contact count must divide M={W.shape[1]}, got {groups}")
+    if not np.isfinite(W).all():
+        raise ConfigError("W", "wrenches must be finite (a NaN row would be ignored, an inf one zero ε)")
+    if int(groups) != groups or groups < 1 or W.shape[1] % int(groups):
+        raise ConfigError("groups", f"a whole contact count dividing M={W.shape[1]}, got {groups}")
+    groups = int(groups)
     N = len(W)
     out = np.zeros((N, 4))
     T = np.zeros((1, 6)) if task is None else np.ascontiguousarray(task, dtype=np.float64)
+    if T.ndim != 2 or T.shape[1] != 6 or not np.isfinite(T).all():
+        raise ConfigError("task", f"expected finite task wrenches of shape (K, 6), got {T.shape}")
     if N:
         _solve_batch(W, int(groups), bool(eps), bool(volume), T, task is not None, out,
                      _cached_workspace(capacity))  # fmt: skip
     failed = out[:, 3] > 0
     for i in np.flatnonzero(failed):
-        out[i, :3] = _fallback(W[i], groups, eps, volume and groups == 1, task)
+        out[i, :3] = _fallback(W[i], groups, eps, volume and groups == 1, task if groups == 1 else None)
     nan = np.full(N, np.nan)
     return HullResult(
         eps=out[:, 0].copy() if eps else nan,
