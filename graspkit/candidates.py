@@ -527,6 +527,38 @@ def generate_candidates(mesh: ObjectMesh, pairs: ContactPairs, gripper: Gripper,
     )
 
 
+def hold_probability(mesh: ObjectMesh, T_object_tcp: FloatArray, aperture: FloatArray, gripper: Gripper,
+                     mu: float, perturbations: FloatArray) -> FloatArray:
+    """Fraction of perturbed executions at which each grasp still holds.
+
+    Grasp ``i`` is executed at ``T_object_tcp[i] @ perturbations[k]`` for every ``k`` (TCP-frame
+    errors of where the arm really closes, e.g. the estimate and tracking error of a servo) and
+    holds there when :meth:`FingerContacts.holds` says so for fingers closing from
+    ``aperture[i]``. Every grasp meets the same perturbations, so two grasps compare on equal
+    draws.
+
+    Args:
+        mesh: the object.
+        T_object_tcp: (n, 4, 4) planned TCP poses in the object frame.
+        aperture: (n,) opening the fingers close from [m].
+        gripper: the gripper.
+        mu: friction coefficient.
+        perturbations: (K, 4, 4) rigid TCP-frame errors.
+
+    Returns:
+        (n,) hold fraction in [0, 1].
+    """
+    T = np.asarray(T_object_tcp, dtype=np.float64).reshape(-1, 4, 4)
+    E = np.asarray(perturbations, dtype=np.float64).reshape(-1, 4, 4)
+    n, k = len(T), len(E)
+    if n == 0 or k == 0:
+        return np.ones(n)
+    poses = np.matmul(T[:, None], E[None]).reshape(-1, 4, 4)
+    opening = np.repeat(np.asarray(aperture, dtype=np.float64).reshape(-1), k)
+    fc = finger_contacts(mesh, poses, opening, gripper)
+    return np.asarray(fc.holds(poses[:, :3, 1], mu).reshape(n, k).mean(axis=1), dtype=float)
+
+
 __all__ = ["PAD_SAMPLES", "CandidateStats", "ClosingChoice", "FingerContacts", "GraspCandidates",
            "best_closing_direction", "collision_free", "cone_margin", "finger_contacts", "generate_candidates",
-           "probe_lines", "reference_approach", "tcp_poses"]
+           "hold_probability", "probe_lines", "reference_approach", "tcp_poses"]

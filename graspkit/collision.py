@@ -928,24 +928,27 @@ class CollisionScene:
 
     def in_collision_batch(
         self, Q: Any, T_body_object: Any = None, *, groups: Sequence[str] = GROUPS,
-        arms: Sequence[str] | None = None, skip_hand: bool = False,
+        arms: Sequence[str] | None = None, skip_hand: bool = False, margin: float = 0.0,
     ) -> BoolArray:
         """:meth:`in_collision` for ``Q (N, nq)``; ``T_body_object`` (4, 4) or (N, 4, 4).
 
         The broad phase runs for all configurations in one compiled call; coal sees only the
         configurations (and pairs) that survive it. ``skip_hand`` checks the palm and fingers
         against the object's exact surface instead of its convex pieces, which bulge a few
-        millimetres beyond it, where open fingers at a grasp are meant to be.
+        millimetres beyond it, where open fingers at a grasp are meant to be. ``margin`` [m] > 0
+        also counts pairs closer than it (a signed distance below ``margin``) as hits.
         """
+        if not (np.isfinite(margin) and margin >= 0):
+            raise ConfigError("margin", f"must be >= 0 [m], got {margin}")
         Q = np.ascontiguousarray(np.asarray(Q, dtype=float).reshape(-1, self.robot.nq))
         T = self._object_poses(T_body_object, len(Q))
         pairs = self._select(groups, arms, skip_hand)
-        near = self._broad(Q, T, pairs, 0.0)
+        near = self._broad(Q, T, pairs, float(margin))
         out = np.zeros(len(Q), dtype=bool)
         for i in np.flatnonzero(near.any(axis=1)).tolist():
             self._sync(Q[i], T[i if len(T) > 1 else 0])
             for k in pairs[near[i]].tolist():
-                if self._collide(k):
+                if self._collide(k) if margin == 0.0 else self._distance(k).min_distance < margin:
                     out[i] = True
                     break
         return out

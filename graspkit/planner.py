@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from graspkit.candidates import best_closing_direction
+from graspkit.candidates import best_closing_direction, hold_probability
 from graspkit.candidates import cone_margin as friction_margin
 from graspkit.capability import ApproachBins, CapabilityMap, build_capability_map, chain_key
 from graspkit.collision import CollisionScene
@@ -43,7 +43,7 @@ from graspkit.ik import IKTask, solve_ik_batch
 from graspkit.quality import QualityConfig, aerial_task_wrenches, evaluate_grasps
 from graspkit.robot import Robot
 from graspkit.support import Support, make_support
-from graspkit.transforms import check_transform, invert, make_transform
+from graspkit.transforms import axis_angle_to_matrix, check_transform, invert, make_transform
 from graspkit.typed import BoolArray, FloatArray, IntArray, Transform
 
 #: Why a candidate (or a pair) was rejected, in the order the checks run.
@@ -102,6 +102,22 @@ class PlannerConfig:
         room_margin: likewise, how far the palm of a newly planned reduced-arm grasp must stay
             from the object beyond not touching it [m] (a pose a millimetre clear is lost at the
             first re-check); the fingers keep the gripper's clearance; re-checks ask for clear.
+        support_clearance: how far the arm and the open gripper of a newly planned grasp must stay
+            from what the object rests on, at the grasp and at its approaching pose [m] (else
+            ``collision_support``). The servo starts closing once the TCP is within its
+            ``grasp_tolerance`` (6 mm) of the grasp and tracks it to about that under a hover
+            oscillation: a palm planned 2 mm above the ground went 3-5 mm into it in the
+            crawler's episodes. Re-checks (:meth:`GraspPlan.update`) ask only for clear.
+        pose_uncertainty: ``(position [m], angle [rad])`` standard deviations of where the arm
+            really closes relative to the planned grasp: per axis of the TCP, and about its x
+            and y axes (the closing and finger axes; the roll about the approach is servoed
+            exactly). The cost weighs each grasp's quality by the fraction of such executions at
+            which its fingers still hold (``PlannedGrasp.hold_probability``). The default is what
+            the servo reaches on the paper's crawler under a 2 cm / 1 Hz hover with 5 mm estimate
+            noise (``benchmarks/execution_error.py``: 1.6 mm and 2.9 degrees); ``(0, 0)`` turns
+            the weighting off.
+        robust_samples: perturbed executions per grasp for ``hold_probability`` (the same
+            seeded draws for every grasp).
     """
 
     approach_distance: float = 0.05
@@ -126,13 +142,21 @@ class PlannerConfig:
     hysteresis: float = 0.05
     cone_margin: float = 0.05
     room_margin: float = 0.0
+    support_clearance: float = 0.006
+    pose_uncertainty: tuple[float, float] = (0.0016, 0.05)
+    robust_samples: int = 32
 
     def __post_init__(self) -> None:
         for name in ("approach_distance", "position_tol", "orientation_tol", "min_contact_separation", "cone_margin",
-                     "room_margin"):
+                     "room_margin", "support_clearance"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"PlannerConfig.{name}", "must be >= 0")
-        for name in ("ik_max_iters", "max_candidates_per_arm", "max_feasible_per_arm", "top"):
+        sigma = tuple(float(v) for v in self.pose_uncertainty)
+        if len(sigma) != 2 or not all(np.isfinite(v) and v >= 0 for v in sigma):
+            raise ConfigError("PlannerConfig.pose_uncertainty",
+                              f"expected (position [m], angle [rad]) >= 0, got {self.pose_uncertainty}")
+        object.__setattr__(self, "pose_uncertainty", sigma)
+        for name in ("ik_max_iters", "max_candidates_per_arm", "max_feasible_per_arm", "top", "robust_samples"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"PlannerConfig.{name}", "must be >= 1")
         if self.ik_method not in ("dls", "qp"):
@@ -160,6 +184,8 @@ class ArmGrasp:
         aperture: opening of the fingers while approaching [m].
         axis_margin: how far the closing axis may turn before a contact leaves its friction
             cone [rad] (``atan(mu)`` minus the larger contact's angle to the axis).
+        robustness: fraction of executions under ``PlannerConfig.pose_uncertainty`` at which
+            this arm's fingers still hold (1 when the uncertainty is zero).
     """
 
     arm: str
@@ -174,6 +200,7 @@ class ArmGrasp:
     contact_normals: FloatArray = field(default_factory=lambda: np.full((2, 3), np.nan), repr=False)
     aperture: float = float("nan")
     axis_margin: float = float("nan")
+    robustness: float = 1.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly view."""
@@ -188,13 +215,19 @@ class ArmGrasp:
             "width": float(self.width),
             "aperture": float(self.aperture),
             "axis_margin": float(self.axis_margin),
+            "robustness": float(self.robustness),
             "contacts": np.round(self.contacts, 6).tolist(),
         }
 
 
 @dataclass(frozen=True)
 class PlannedGrasp:
-    """A ranked grasp: one :class:`ArmGrasp` per arm and the quality of all contacts together."""
+    """A ranked grasp: one :class:`ArmGrasp` per arm and the quality of all contacts together.
+
+    ``hold_probability`` is the product of the arms' ``robustness``: the cost is
+    ``−hold_probability · (w_ε ε/ε_best + w_task task/task_best) + w_closeness · travel``, the
+    expected quality of executing it (a grasp that does not hold has none).
+    """
 
     arms: dict[str, ArmGrasp]
     force_closure: bool
@@ -202,6 +235,7 @@ class PlannedGrasp:
     task: float
     closeness: float
     cost: float
+    hold_probability: float = 1.0
 
     @property
     def left(self) -> ArmGrasp:
@@ -227,6 +261,7 @@ class PlannedGrasp:
             "task": float(self.task),
             "closeness": float(self.closeness),
             "cost": float(self.cost),
+            "hold_probability": float(self.hold_probability),
         }
 
 
@@ -246,6 +281,7 @@ class ArmFeasibleSet:
     width: FloatArray  # (k,) contact distance along the closing axis
     aperture: FloatArray  # (k,) finger opening while approaching
     margin: FloatArray  # (k,) friction-cone margin of the closing axis [rad]
+    robustness: FloatArray  # (k,) hold fraction under the planner's pose uncertainty
 
     def __len__(self) -> int:
         return len(self.candidate)
@@ -265,6 +301,7 @@ class ArmFeasibleSet:
             self.width[index],
             self.aperture[index],
             self.margin[index],
+            self.robustness[index],
         )
 
 
@@ -389,6 +426,7 @@ class GraspPlan:
                 self.robot, self.scene, self.db, arm, kept.candidate, kept.flipped, T_object_tcp,
                 T_body_object, q_current, config, rejections,
                 q_warm=(kept.q_grasp, kept.q_approach, invert(self.T_body_object) @ kept.T_body_tcp),
+                robustness=kept.robustness,
             )
         combos = None if top is None else _ranked_combos(self.grasps[:top], feasible)
         grasps, _ = _pair_and_rank(
@@ -499,8 +537,10 @@ def _plan(robot: Robot, db: GraspDatabase, T_body_object: Transform, q_current: 
         kept = _check_arm(
             robot, scene, db, arm, index, flipped, T_object_tcp, T_body_object, q_current, config, rejections,
             limit=config.max_candidates_per_arm, cone_margin=config.cone_margin,
+            support_clearance=config.support_clearance,
         )
-        feasible[arm] = kept.subset(slice(0, config.max_feasible_per_arm))
+        feasible[arm] = _with_robustness(robot, db, kept.subset(slice(0, config.max_feasible_per_arm)),
+                                         T_body_object, config)
     grasps, scales = _pair_and_rank(robot, scene, db, feasible, T_body_object, q_current, config, rejections)
     return GraspPlan(
         grasps=grasps,
@@ -581,10 +621,13 @@ def _check_arm(
     q_warm: tuple[FloatArray, ...] | None = None,
     limit: int | None = None,
     cone_margin: float = 0.0,
+    support_clearance: float = 0.0,
+    robustness: FloatArray | None = None,
 ) -> ArmFeasibleSet:
     """Reach prefilter, IK of grasp (and, for a reduced arm, the contacts its fingers make and
-    their friction-cone margin, at least ``cone_margin``), IK of the approach, collision checks;
-    counts the rejections."""
+    their friction-cone margin, at least ``cone_margin``), IK of the approach, collision checks
+    (the support kept ``support_clearance`` away); counts the rejections. ``robustness`` (aligned
+    with ``index``) is carried to the kept grasps (default ones: see :func:`_with_robustness`)."""
     T_body_tcp = T_body_object @ T_object_tcp
     back = make_transform(translation=[0.0, 0.0, -config.approach_distance])
     T_body_approach = T_body_tcp @ back
@@ -646,7 +689,8 @@ def _check_arm(
         idx = idx[conv]
     if len(idx):
         reason = _collision_reasons(
-            robot, scene, arm, q_current, q_grasp[idx], q_approach[idx], aperture[idx], T_body_object
+            robot, scene, arm, q_current, q_grasp[idx], q_approach[idx], aperture[idx], T_body_object,
+            support_clearance,
         )
         for name in ("collision_support", "collision_object", "collision_airframe"):
             rejections[name] += int(np.count_nonzero(reason == name))
@@ -675,7 +719,46 @@ def _check_arm(
         width=width[keep],
         aperture=aperture[keep],
         margin=margin[keep],
+        robustness=(np.ones(n) if robustness is None else np.asarray(robustness, dtype=float))[keep],
     )
+
+
+#: Seed of the perturbed executions behind ``hold_probability`` (the same draws in every plan).
+_ROBUST_SEED = 20200312
+_PERTURBATIONS: dict[tuple[float, float, int], FloatArray] = {}
+
+
+def execution_perturbations(position_std: float, angle_std: float, samples: int) -> FloatArray:
+    """(samples, 4, 4) seeded TCP-frame errors: translations N(0, ``position_std``) per axis,
+    rotations N(0, ``angle_std``) about the TCP x and y axes (see ``PlannerConfig.pose_uncertainty``)."""
+    key = (float(position_std), float(angle_std), int(samples))
+    cached = _PERTURBATIONS.get(key)
+    if cached is None:
+        rng = np.random.default_rng(_ROBUST_SEED)
+        xyz = rng.normal(0.0, position_std, (samples, 3))
+        w = np.zeros((samples, 3))
+        w[:, :2] = rng.normal(0.0, angle_std, (samples, 2))
+        angle = np.linalg.norm(w, axis=1)
+        axis = np.where(angle[:, None] > 0, w / np.maximum(angle, 1e-300)[:, None], [1.0, 0.0, 0.0])
+        cached = np.repeat(np.eye(4)[None], samples, axis=0)
+        cached[:, :3, :3] = axis_angle_to_matrix(axis, angle)
+        cached[:, :3, 3] = xyz
+        cached.setflags(write=False)
+        _PERTURBATIONS[key] = cached
+    return cached
+
+
+def _with_robustness(robot: Robot, db: GraspDatabase, kept: ArmFeasibleSet, T_body_object: Transform,
+                     config: PlannerConfig) -> ArmFeasibleSet:
+    """``kept`` with each grasp's hold fraction under ``config.pose_uncertainty``."""
+    sigma_p, sigma_r = config.pose_uncertainty
+    if not len(kept) or (sigma_p == 0.0 and sigma_r == 0.0):
+        return kept
+    E = execution_perturbations(sigma_p, sigma_r, config.robust_samples)
+    T_object_tcp = invert(T_body_object)[None] @ kept.T_body_tcp
+    p = hold_probability(db.mesh(), T_object_tcp, kept.aperture, _arm_gripper(robot, kept.arm, db),
+                         float(db.quality_config.mu), E)  # fmt: skip
+    return replace(kept, robustness=p)
 
 
 #: IK branches a reduced arm tries per grasp position (seeds of distinct approach directions).
@@ -936,12 +1019,14 @@ def _collision_reasons(
     q_approach: FloatArray,
     aperture: FloatArray,
     T_body_object: Transform,
+    support_clearance: float = 0.0,
 ) -> np.ndarray:
     """Per grasp: ``""`` when collision free, else the first failing check's reason.
 
     Both the approaching pose and the grasp are checked with the fingers open to the grasp's
     aperture (contact width plus clearance): open fingers must clear the object, so the whole
-    gripper is checked, the finger pads included.
+    gripper is checked, the finger pads included. With ``support_clearance`` [m] a grasp whose
+    arm or gripper comes closer than that to the support is ``collision_support`` too.
     """
     n = len(q_grasp)
     reason = np.full(n, "", dtype=object)
@@ -973,6 +1058,12 @@ def _collision_reasons(
         airframe = scene.in_collision_batch(Q[rows], T_body_object, groups=("airframe",), arms=arms)
         reason[bad] = np.where(support, "collision_support",
                                np.where(airframe, "collision_airframe", "collision_object"))
+    if support_clearance > 0:
+        rest = np.flatnonzero(reason == "")
+        if len(rest):
+            near = scene.in_collision_batch(np.concatenate([Q[rest], Q[n + rest]]), T_body_object, groups=("support",),
+                                            arms=arms, margin=support_clearance)  # fmt: skip
+            reason[rest[near[: len(rest)] | near[len(rest) :]]] = "collision_support"
     return reason
 
 
@@ -998,6 +1089,7 @@ def _ranked_sets(grasps: Sequence[PlannedGrasp], feasible: dict[str, ArmFeasible
             width=np.array([g.width for g in items], dtype=float),
             aperture=np.array([g.aperture for g in items], dtype=float),
             margin=np.array([g.axis_margin for g in items], dtype=float),
+            robustness=np.array([g.robustness for g in items], dtype=float),
         )
     return out
 
@@ -1080,9 +1172,12 @@ def _pair_and_rank(
             max(float(task[fc].max()) if np.any(fc) else 0.0, 1e-12),
         )
     eps_ref, task_ref = scales
+    # the expected quality of an execution: a grasp whose fingers do not hold has none
+    hold = np.ones(len(combo[0]))
+    for s, c in zip(sets, combo):
+        hold *= s.robustness[c]
     cost = (
-        -config.weight_epsilon * eps / eps_ref
-        - config.weight_task * task / task_ref
+        -hold * (config.weight_epsilon * eps / eps_ref + config.weight_task * task / task_ref)
         + config.weight_closeness * travel
     )
     if sticky is not None:
@@ -1119,6 +1214,7 @@ def _pair_and_rank(
                 task=float(task[k]),
                 closeness=float(travel[k]),
                 cost=float(cost[k]),
+                hold_probability=float(hold[k]),
             )
         )
         if len(grasps) >= config.top:
@@ -1153,6 +1249,7 @@ def _arm_grasp(db: GraspDatabase, s: ArmFeasibleSet, k: int) -> ArmGrasp:
         contact_normals=s.contact_normals[k],
         aperture=float(s.aperture[k]),
         axis_margin=float(s.margin[k]),
+        robustness=float(s.robustness[k]),
     )
 
 

@@ -31,7 +31,7 @@ from graspkit.errors import ConfigError
 from graspkit.ik import IKConfig, IKTask, dls_step, qp_step
 from graspkit.planner import GraspPlan, PlannedGrasp, _roll_joint
 from graspkit.robot import Robot
-from graspkit.transforms import axis_angle_to_matrix, invert, make_transform
+from graspkit.transforms import advance, invert, make_transform
 from graspkit.typed import BoolArray, FloatArray, Transform, readonly
 
 #: the servo's IK backends: constrained QP or damped least squares (paper Eq. 9)
@@ -368,8 +368,9 @@ class ServoCommand:
             ``home``, ``stop``, ``pre_catch`` (a joint-space move along the pre-catch path),
             ``pre_catch_wait`` (the arms hold while no pre-catch step is clear),
             ``collision`` (a step into collision refused: the arms hold) or
-            ``undamped`` (the collision dampers had no solution; the step taken without them
-            ends collision free)).
+            ``relaxed`` (the collision dampers could not all be met, e.g. the ground rising
+            under a hand faster than the arm may retreat: the step that violates them least,
+            :func:`graspkit.ik.qp_step` with ``soft_dampers``)).
     """
 
     q_cmd: FloatArray
@@ -522,22 +523,6 @@ def _tcp_bounded(
     return out
 
 
-def _predict(T: Transform, twist: FloatArray | None, horizon: float, accel: FloatArray | None = None) -> Transform:
-    """``T`` moved by the body-frame twist ``[v, ω]`` for ``horizon`` seconds: constant velocity,
-    or constant acceleration ``[a, α]`` when given."""
-    if twist is None or horizon == 0.0:
-        return T
-    # the displacement of a constant acceleration: v·h + ½·a·h² (the rotation vector likewise)
-    move = twist * horizon if accel is None else twist * horizon + 0.5 * accel * horizon**2
-    v, w = move[:3], move[3:]
-    out = T.copy()
-    angle = float(np.linalg.norm(w))
-    if angle > 1e-12:
-        out[:3, :3] = axis_angle_to_matrix(w / angle, angle) @ T[:3, :3]
-    out[:3, 3] = T[:3, 3] + v
-    return out
-
-
 def _point_speeds(T_points: Transform, T_body_object: Transform, twist: FloatArray | None) -> FloatArray:
     """Speeds [m/s] of target points fixed to the object moving with ``twist`` about its origin."""
     if twist is None:
@@ -561,19 +546,23 @@ def _ik(
     scene: Any,
     T_body_object: Transform | None,
     grasping: bool = False,
+    twist: FloatArray | None = None,
 ) -> tuple[FloatArray, str]:
     ik = config._ik_grasp if grasping else config._ik
     if config.backend == "qp":
-        r = qp_step(robot, arms, q_ref, tasks, ik, scene=scene, T_body_object=T_body_object, dt=config.dt)
+        # the dampers keep the clearance from where the object and its support move to
+        r = qp_step(robot, arms, q_ref, tasks, ik, scene=scene, T_body_object=T_body_object, dt=config.dt,
+                    obstacle_twist=twist)  # fmt: skip
         if r.reason != "infeasible" or scene is None:
             return np.asarray(r.q), r.reason
-        # the dampers cannot all be met (the object moved toward a link faster than the arm may
-        # retreat): take the step without them if it ends collision free, else hold
-        r = qp_step(robot, arms, q_ref, tasks, ik, dt=config.dt)
-        q = np.asarray(r.q)
-        if scene.in_collision(q, T_body_object):
-            return q_ref, "collision"
-        return q, "undamped"
+        # the dampers cannot all be met (the object or its support moves toward a link faster
+        # than the arm may retreat): the step that violates them least; holding still would let
+        # the obstacle run in
+        r = qp_step(robot, arms, q_ref, tasks, ik, scene=scene, T_body_object=T_body_object, dt=config.dt,
+                    obstacle_twist=twist, soft_dampers=True)  # fmt: skip
+        if r.reason == "relaxed":
+            return np.asarray(r.q), "relaxed"
+        return q_ref, "collision"
     # DLS: one arm at a time, the step bounded by the slowest joint's velocity budget
     vmax = float(min(robot.velocity_limit[robot.arm_v_indices(a)].min() for a in arms))
     ik = replace(ik, max_step=config.velocity_scale * vmax * config.dt)
@@ -804,7 +793,7 @@ def servo_step(
     now = np.asarray(estimate, dtype=float)
     # the arms aim where the target will be once they get there; the phase decisions compare
     # the arms with where it is now
-    ahead = _predict(now, twist, config.lead_time, accel)
+    ahead = advance(now, twist, config.lead_time, accel)
     # open as wide as the planner checked the fingers clear of the object, no wider
     open_ap = np.asarray(target.width) + config.open_margin if target.aperture is None else np.asarray(target.aperture)
     closed_ap = np.maximum(np.asarray(target.width) - config.squeeze, 0.0)
@@ -847,7 +836,7 @@ def servo_step(
                         return _out(q_wait, open_ap, False, pe, re, "pre_catch_wait", phase, since)
             T_goal = _standoff_poses(robot, arms, q_meas, target.T_body_tcp(ahead), target.approach_distance, config)
             return _track(robot, arms, q_ref, T_goal, True, config, config.approach_speed, feed, scene, now,
-                          open_ap, False, pe, re, phase, since, _out, target.q_approach)  # fmt: skip
+                          open_ap, False, pe, re, phase, since, _out, target.q_approach, twist)  # fmt: skip
     pe, re = _errors(robot, arms, q_meas, target.T_body_tcp(now))
     T_aim = target.T_body_tcp(ahead)
     # an arm that reaches only a closing direction closes within its grasp's friction-cone margin too
@@ -858,7 +847,7 @@ def servo_step(
             phase, since = Phase.CLOSE, t
         else:
             return _track(robot, arms, q_ref, T_aim, False, config, config.close_in_speed, feed, scene, now,
-                          open_ap, False, pe, re, phase, since, _out, target.q_approach)  # fmt: skip
+                          open_ap, False, pe, re, phase, since, _out, target.q_approach, twist)  # fmt: skip
     if phase is Phase.CLOSE:
         closed = (
             bool(np.all(state.closure >= 1.0)) if state.closure is not None
@@ -869,7 +858,7 @@ def servo_step(
         else:
             # keep tracking the grasp while the fingers close (the object and the UAV move)
             return _track(robot, arms, q_ref, T_aim, False, config, config.close_in_speed, feed, scene, now,
-                          closed_ap, True, pe, re, phase, since, _out, target.q_approach)  # fmt: skip
+                          closed_ap, True, pe, re, phase, since, _out, target.q_approach, twist)  # fmt: skip
     # hold: the arms keep their command, the grippers stay closed
     return _out(_apertures(robot, q_prev.copy(), arms, closed_ap), closed_ap, True, pe, re, "hold",
                 Phase.HOLD, since)  # fmt: skip
@@ -898,14 +887,16 @@ def _track(
     since: float,
     out: Any,
     planned: FloatArray | None = None,
+    twist: FloatArray | None = None,
 ) -> tuple[ServoCommand, ServoState]:
     """One speed-limited IK step of the arms toward ``tasks`` and the gripper command; ``planned``
-    (n_arms, dof) the planner's joints, whose wrist roll a reduced arm turns toward."""
+    (n_arms, dof) the planner's joints, whose wrist roll a reduced arm turns toward; ``twist`` the
+    object's velocity relative to the body, for the collision dampers."""
     limited = _speed_limited(robot, arms, q_ref, T, speed * config.dt, feed)
     tasks = _tasks(robot, arms, limited, config, approach=approach)
     q_cmd, reason = _ik(robot, arms, q_ref, tasks, config, scene, T_body_object,
-                        grasping=phase in (Phase.CLOSE_IN, Phase.CLOSE))
-    if reason not in ("undamped", "collision"):  # an escape from a collision may go faster
+                        grasping=phase in (Phase.CLOSE_IN, Phase.CLOSE), twist=twist)
+    if reason not in ("relaxed", "collision"):  # an escape from a collision may go faster
         q_cmd = _tcp_bounded(robot, arms, q_ref, q_cmd, speed * config.dt + feed)
     if reason not in ("collision", "hold"):  # a refused step holds the roll too
         q_cmd = _align_rolls(robot, arms, q_cmd, q_ref, T, config, planned)  # the roll moves no TCP

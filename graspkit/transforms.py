@@ -97,6 +97,25 @@ def axis_angle_to_matrix(axis: ArrayLike, angle: ArrayLike) -> FloatArray:
     return eye + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
 
 
+def advance(T: FloatArray, twist: ArrayLike | None, horizon: float, accel: ArrayLike | None = None) -> Transform:
+    """``T`` moved ``horizon`` seconds by the twist ``[v, ω]`` (the frame's origin velocity and
+    angular velocity, both in the parent's axes): constant velocity, or constant acceleration
+    ``[a, α]`` when given. ``None`` or a zero horizon returns ``T`` itself."""
+    if twist is None or horizon == 0.0:
+        return T
+    # the displacement of a constant acceleration: v·h + ½·a·h² (the rotation vector likewise)
+    move = np.asarray(twist, dtype=float) * horizon
+    if accel is not None:
+        move = move + 0.5 * np.asarray(accel, dtype=float) * horizon**2
+    v, w = move[:3], move[3:]
+    out = np.array(T, dtype=float, copy=True)
+    angle = float(np.linalg.norm(w))
+    if angle > 1e-12:
+        out[:3, :3] = axis_angle_to_matrix(w / angle, angle) @ out[:3, :3]
+    out[:3, 3] = out[:3, 3] + v
+    return out
+
+
 def skew(v: ArrayLike) -> FloatArray:
     """Cross-product matrices ``(..., 3, 3)`` of vectors ``(..., 3)``."""
     v = np.asarray(v, dtype=float)

@@ -324,15 +324,17 @@ def test_while_no_pre_catch_path_is_clear_the_arms_wait_then_servo_in_cartesian_
         q = lag.step(q, cmd.q_cmd, config.dt)
     waited = reasons.index(next(r for r in reasons if r != "pre_catch_wait"))
     assert waited == pytest.approx(0.5 / config.dt, abs=1)
-    assert set(reasons[waited:]) <= {"step", "converged", "undamped"}
+    assert set(reasons[waited:]) <= {"step", "converged", "relaxed"}
     assert np.abs(q - robot.home).max() > 0.05  # then the Cartesian servo moved the arms
 
 
 def test_closing_in_the_palm_follows_an_object_that_sways_toward_it():
     """The best crawler grasp puts the left palm 0.9 mm from the object. Held at the grasp while
     the object sways 1 cm / 1 Hz along the approach axis, the grasp scene's dampers (no clearance,
-    non-penetration within a tick) keep the TCP within 4 mm; the approach's damping (ξ = 0.5 m/s)
-    let the palm close in at 1 cm/s only, 6.8 mm behind; a 5 mm clearance stays 4.5 mm short."""
+    non-penetration within a tick) keep the TCP within 5 mm. The dampers move with the object
+    (its velocity is in their rows), so even the approach's slow damping (ξ = 0.5 m/s, which
+    without that term let the palm close in at 1 cm/s only, 6.8 mm behind) follows it; a 5 mm
+    clearance stays short."""
     from dataclasses import replace
 
     from graspkit.servo import ServoConfig, ServoState, lag_lead_time, servo_step
@@ -364,7 +366,7 @@ def test_closing_in_the_palm_follows_an_object_that_sways_toward_it():
     new = worst(ServoConfig(lead_time=lead), scenes[1], 0.01)
     damped = worst(ServoConfig(lead_time=lead, grasp_xi=0.5), scenes[1], 0.01)
     assert scenes[1].d_safe == 0.0
-    assert new < 0.005 and damped > new + 0.002
+    assert new < 0.005 and damped < 0.005
     _, clear5 = make_scenes(robot, db, grasp_d_safe=0.005)
     # still, from the approaching pose: the 5 mm clearance holds the palm back
     assert worst(ServoConfig(lead_time=lead), clear5, 0.0, "q_approach") > 0.003
