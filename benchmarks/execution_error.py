@@ -18,7 +18,13 @@ import os
 
 import numpy as np
 
-from graspkit.demo import ScenarioConfig, build_episode, load_database, make_scenes, resolve_scenario
+from graspkit.demo import (
+    ScenarioConfig,
+    build_episode,
+    load_database,
+    make_scenes,
+    resolve_scenario,
+)
 from graspkit.planner import PlannerConfig, plan_grasps
 from graspkit.robot import load_robot
 from graspkit.servo import GraspTarget

@@ -12,10 +12,10 @@ import pytest
 from graspkit.assets import bundled_database
 from graspkit.candidates import finger_contacts, hold_probability
 from graspkit.database import GraspDatabase
+from graspkit.demo import make_scenes
 from graspkit.errors import ConfigError
 from graspkit.ik import IKConfig, IKTask
 from graspkit.ik.qp import build_qp, qp_step
-from graspkit.demo import make_scenes
 from graspkit.planner import PlannerConfig, _gripper_of, execution_perturbations, plan_grasps
 from graspkit.robot import load_robot
 from graspkit.transforms import advance, invert, log_so3, make_transform, pose_from_xyz_rpy
