@@ -544,7 +544,13 @@ class CollisionScene:
             CoACD decomposition is used when one exists, else its convex hull.
         object_pieces: explicit convex pieces ``[(V_k, 3), ...]`` (object frame) instead.
         d_safe: clearance the QP dampers keep [m].
+        support_d_safe: the dampers' clearance from the support [m] (default ``d_safe``): a scene
+            that lets the fingers reach the object (``d_safe`` 0 while grasping) can still keep
+            the hand off what the object rests on.
         allow_finger_contact: leave the finger pieces out of the arm–object pairs (grasping).
+        exact_hand: the palm and fingers meet the object's exact surface in every query instead
+            of its convex pieces, which bulge a few millimetres beyond it (grasping: the planner
+            accepts a palm 0–2 mm from the surface, inside those pieces).
         convexify: replace mesh pieces of the robot by their convex hulls.
         support: what the object rests on (:class:`~graspkit.support.Support`, object frame).
     """
@@ -559,12 +565,17 @@ class CollisionScene:
         allow_finger_contact: bool = False,
         convexify: bool = True,
         support: Any = None,
+        support_d_safe: float | None = None,
+        exact_hand: bool = False,
     ) -> None:
-        if not (np.isfinite(d_safe) and d_safe >= 0):
-            raise ConfigError("d_safe", f"must be >= 0 [m], got {d_safe}")
+        for name, value in (("d_safe", d_safe), ("support_d_safe", d_safe if support_d_safe is None else support_d_safe)):
+            if not (np.isfinite(value) and value >= 0):
+                raise ConfigError(name, f"must be >= 0 [m], got {value}")
         self.robot = robot
         self.d_safe = float(d_safe)
+        self.support_d_safe = float(d_safe if support_d_safe is None else support_d_safe)
         self._allow_fingers = bool(allow_finger_contact)
+        self._exact_hand = bool(exact_hand)
         self.model = robot.model
         self.data = robot.model.createData()  # own data: never clobbers the robot's
         self._tree_ok, self._tree = _tree_arrays(self.model)
@@ -887,7 +898,7 @@ class CollisionScene:
                 self.robot.arm(a)
                 any_arm |= self._pair_arm_mask[a]
             mask &= any_arm
-        if skip_hand:  # the hand meets the exact surface, not the convex pieces that bulge beyond it
+        if skip_hand or self._exact_hand:  # the hand meets the exact surface, not the pieces that bulge beyond it
             hand = np.array([self._geom_hand[a] if a < self.n_robot_geometries else False for a in self._pair_a])
             mask &= ~(hand & (self._pair_group == GROUPS.index("object")) & ~self._pair_exact)
         else:
@@ -925,6 +936,12 @@ class CollisionScene:
         """Whether any active pair of ``groups`` (and of ``arms``, if given) collides at ``q``."""
         pairs = self._select(groups, arms)
         return bool(self._colliding_pairs(q, T_body_object, pairs, stop=True))
+
+    def pair_d_safe(self, pairs: Any) -> FloatArray:
+        """(P,) the dampers' clearance of each pair [m]: ``support_d_safe`` for pairs with the
+        support, ``d_safe`` for the others."""
+        group = self._pair_group[np.asarray(pairs, dtype=np.int64)]
+        return np.where(group == GROUPS.index("support"), self.support_d_safe, self.d_safe)
 
     def in_collision_batch(
         self, Q: Any, T_body_object: Any = None, *, groups: Sequence[str] = GROUPS,

@@ -163,7 +163,8 @@ def resolve_scenario(robot: Robot, db: GraspDatabase, scenario: ScenarioConfig, 
 
 def make_scenes(robot: Robot, db: GraspDatabase, d_safe: float = 0.005, *, support: Any = None,
                 T_body_object: Transform | None = None,
-                grasp_d_safe: float = 0.0) -> tuple[CollisionScene, CollisionScene]:
+                grasp_d_safe: float = 0.0, grasp_support_d_safe: float = 0.002,
+                ) -> tuple[CollisionScene, CollisionScene]:
     """Collision scenes of the robot, the database's object and its support: ``(scene, grasp_scene)``.
 
     ``grasp_scene`` leaves the fingers out of the arm–object pairs (they touch when grasping;
@@ -172,7 +173,10 @@ def make_scenes(robot: Robot, db: GraspDatabase, d_safe: float = 0.005, *, suppo
     ``grasp_d_safe`` [m] is the clearance of ``grasp_scene`` (close-in and closing): the planner
     accepts a grasp whose palm is 0–2 mm from the object (the crawler's best 4-DoF grasps), so
     a 5 mm damper there held the TCP up to 15 mm short of the grasp along its approach axis while
-    the object swayed toward the palm; 0 still forbids any penetration.
+    the object swayed toward the palm; 0 still forbids any penetration. ``grasp_support_d_safe``
+    [m] is its clearance from the support (default ``d_safe``): the fingers reach the object, not
+    the ground (the planner keeps ``PlannerConfig.support_clearance``, 6 mm, there; with 0 the
+    lagging arms dipped 1–2 mm into the ground while closing in under a 2 cm / 1 Hz hover).
     ``support`` (a spec or :class:`~graspkit.support.Support`) is placed under the object for
     gravity along the body's -z at ``T_body_object`` (default: the object upright).
     """
@@ -184,7 +188,8 @@ def make_scenes(robot: Robot, db: GraspDatabase, d_safe: float = 0.005, *, suppo
     return (
         CollisionScene(robot, mesh, d_safe=d_safe, support=placed if placed else None),
         CollisionScene(robot, mesh, d_safe=grasp_d_safe, allow_finger_contact=True,
-                       support=placed if placed else None),
+                       support=placed if placed else None,
+                       support_d_safe=grasp_support_d_safe, exact_hand=True),
     )
 
 

@@ -689,9 +689,19 @@ def _check_arm(
         idx = idx[conv]
     if len(idx):
         reason = _collision_reasons(
-            robot, scene, arm, q_current, q_grasp[idx], q_approach[idx], aperture[idx], T_body_object,
-            support_clearance,
+            robot, scene, arm, q_current, q_grasp[idx], q_approach[idx], aperture[idx], T_body_object
         )
+        placed = getattr(scene, "support", None)
+        if support_clearance > 0 and placed is not None:
+            # the hand's room above the support: the gripper's box model (as the hover screening
+            # judges it) at the reached grasp and its approaching pose
+            T_object = invert(T_body_object)[None]
+            gripper = _arm_gripper(robot, arm, db)
+            near = ~(_gripper_clear_of_support(gripper, T_object @ T_body_tcp[idx], placed, aperture[idx],
+                                               support_clearance)
+                     & _gripper_clear_of_support(gripper, T_object @ T_body_approach[idx], placed, aperture[idx],
+                                                 support_clearance))  # fmt: skip
+            reason[near & (reason == "")] = "collision_support"
         for name in ("collision_support", "collision_object", "collision_airframe"):
             rejections[name] += int(np.count_nonzero(reason == name))
         ok[idx[reason != ""]] = False
@@ -1019,14 +1029,12 @@ def _collision_reasons(
     q_approach: FloatArray,
     aperture: FloatArray,
     T_body_object: Transform,
-    support_clearance: float = 0.0,
 ) -> np.ndarray:
     """Per grasp: ``""`` when collision free, else the first failing check's reason.
 
     Both the approaching pose and the grasp are checked with the fingers open to the grasp's
     aperture (contact width plus clearance): open fingers must clear the object, so the whole
-    gripper is checked, the finger pads included. With ``support_clearance`` [m] a grasp whose
-    arm or gripper comes closer than that to the support is ``collision_support`` too.
+    gripper is checked, the finger pads included.
     """
     n = len(q_grasp)
     reason = np.full(n, "", dtype=object)
@@ -1058,12 +1066,6 @@ def _collision_reasons(
         airframe = scene.in_collision_batch(Q[rows], T_body_object, groups=("airframe",), arms=arms)
         reason[bad] = np.where(support, "collision_support",
                                np.where(airframe, "collision_airframe", "collision_object"))
-    if support_clearance > 0:
-        rest = np.flatnonzero(reason == "")
-        if len(rest):
-            near = scene.in_collision_batch(np.concatenate([Q[rest], Q[n + rest]]), T_body_object, groups=("support",),
-                                            arms=arms, margin=support_clearance)  # fmt: skip
-            reason[rest[near[: len(rest)] | near[len(rest) :]]] = "collision_support"
     return reason
 
 
@@ -1707,8 +1709,9 @@ def _arm_items(db: GraspDatabase, robot: Robot, arm: str, cmap: CapabilityMap, s
         # the arm's own gripper meets the support (the database's judged the mesh contacts)
         gripper = _arm_gripper(robot, arm, db)
         aperture = np.asarray(db.candidates.width) + 2.0 * _clearance(db, planner)
-        clear_c = np.asarray(_gripper_clear_of_support(gripper, T_c, support, aperture)
-                             & _gripper_clear_of_support(gripper, T_c @ back, support, aperture))
+        gap = planner.support_clearance
+        clear_c = np.asarray(_gripper_clear_of_support(gripper, T_c, support, aperture, gap)
+                             & _gripper_clear_of_support(gripper, T_c @ back, support, aperture, gap))
     points_c = np.asarray(db.candidates.points)
     normals_c = np.asarray(db.candidates.normals)
     if robot.arms[arm].dof >= 6:
@@ -1738,8 +1741,9 @@ def _arm_items(db: GraspDatabase, robot: Robot, arm: str, cmap: CapabilityMap, s
         T[:, :3, 0], T[:, :3, 1], T[:, :3, 2], T[:, :3, 3] = np.cross(y, a), y, a, T_c[index[k], :3, 3]
         gripper = _arm_gripper(robot, arm, db)
         aperture = table.aperture[e].astype(float)
-        clear = (_gripper_clear_of_support(gripper, T, support, aperture)
-                 & _gripper_clear_of_support(gripper, T @ back, support, aperture))
+        gap = planner.support_clearance
+        clear = (_gripper_clear_of_support(gripper, T, support, aperture, gap)
+                 & _gripper_clear_of_support(gripper, T @ back, support, aperture, gap))
         entry[k[~clear], b[~clear]] = -1
     hold = (entry >= 0).astype(np.float32)
     mid = T_c[index, :3, 3]
@@ -1950,9 +1954,9 @@ def _hand_clear_of_object(db: GraspDatabase, robot: Robot, arm: str, index: IntA
 
 
 def _gripper_clear_of_support(gripper: Any, T_object_tcp: Transform, support: Support,
-                              aperture: FloatArray) -> BoolArray:
+                              aperture: FloatArray, clearance: float = 0.0) -> BoolArray:
     """Whether each open gripper (fingers and palm boxes, opened to ``aperture``) at
-    ``T_object_tcp`` stays out of the support."""
+    ``T_object_tcp`` stays ``clearance`` [m] or more away from the support."""
     ext, centres = gripper.box_geometry(np.minimum(np.asarray(aperture), gripper.max_aperture))
     signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float) / 2.0
     corners = (centres[:, :, None, :] + ext[:, :, None, :] * signs[None, None]).reshape(len(ext), -1, 3)  # TCP
@@ -1963,11 +1967,11 @@ def _gripper_clear_of_support(gripper: Any, T_object_tcp: Transform, support: Su
         for sh in support.shapes:
             n_tcp = np.einsum("nji,j->ni", R, sh.normal)                                   # normal, TCP frame
             lowest = np.einsum("nkj,nj->nk", corners, n_tcp).min(axis=1)
-            clear &= (t - sh.T_object_shape[:3, 3]) @ sh.normal + lowest >= 0.0
+            clear &= (t - sh.T_object_shape[:3, 3]) @ sh.normal + lowest >= clearance
         return clear
     pts = corners @ R.transpose(0, 2, 1) + t[:, None]
     d = support.signed_distance(pts.reshape(-1, 3)).reshape(len(T_object_tcp), -1)
-    return np.asarray(d.min(axis=1) >= 0.0)
+    return np.asarray(d.min(axis=1) >= clearance)
 
 
 # --- coarse screening ----------------------------------------------------------------------------

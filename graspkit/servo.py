@@ -367,10 +367,13 @@ class ServoCommand:
         ik_reason: the IK step's ``reason`` (``step``, ``converged``, ``infeasible``, ``hold``,
             ``home``, ``stop``, ``pre_catch`` (a joint-space move along the pre-catch path),
             ``pre_catch_wait`` (the arms hold while no pre-catch step is clear),
-            ``collision`` (a step into collision refused: the arms hold) or
-            ``relaxed`` (the collision dampers could not all be met, e.g. the ground rising
-            under a hand faster than the arm may retreat: the step that violates them least,
-            :func:`graspkit.ik.qp_step` with ``soft_dampers``)).
+            ``collision`` (a step into collision refused: the arms hold),
+            ``undamped`` (the collision dampers had no solution; the step taken without them
+            ends collision free where the object will be) or ``relaxed`` (that step would
+            collide too and the object moves, e.g. the ground rising under a hand faster than
+            the arm may retreat: the step that violates the dampers least,
+            :func:`graspkit.ik.qp_step` with ``soft_dampers``; with a still object the arms
+            hold: ``collision``)).
     """
 
     q_cmd: FloatArray
@@ -556,8 +559,15 @@ def _ik(
         if r.reason != "infeasible" or scene is None:
             return np.asarray(r.q), r.reason
         # the dampers cannot all be met (the object or its support moves toward a link faster
-        # than the arm may retreat): the step that violates them least; holding still would let
-        # the obstacle run in
+        # than the arm may retreat): the step without them if it ends clear where the object
+        # will be, else the step that violates them least (holding still lets the obstacle run
+        # in; the least-violating step first gave up the grasp for a palm grazing the object)
+        T_after = None if T_body_object is None else advance(T_body_object, twist, config.dt)
+        r = qp_step(robot, arms, q_ref, tasks, ik, dt=config.dt)
+        if not scene.in_collision(np.asarray(r.q), T_after):
+            return np.asarray(r.q), "undamped"
+        if twist is None or not np.any(twist):
+            return q_ref, "collision"  # nothing moves in on arms that hold
         r = qp_step(robot, arms, q_ref, tasks, ik, scene=scene, T_body_object=T_body_object, dt=config.dt,
                     obstacle_twist=twist, soft_dampers=True)  # fmt: skip
         if r.reason == "relaxed":
@@ -625,9 +635,22 @@ def pre_catch_path(
         start = np.vstack([q[None], path[:-1]])
         s = np.linspace(0.0, 1.0, samples + 1)[1:, None, None]
         checks = (start[None] + s * (path - start)[None]).reshape(-1, robot.nq)
-        if not scene.in_collision_batch(checks, T_body_object).any():
+        if not _blocked(scene, checks, T_body_object).any():
             return path  # type: ignore[no-any-return]
     return None
+
+
+def _blocked(scene: Any, Q: FloatArray, T_body_object: Transform) -> BoolArray:
+    """(N,) whether each joint-space configuration collides or comes within the scene's support
+    clearance of the support (a joint-space move has no dampers to keep that clearance; under a
+    hover oscillation the ground rises toward a hand that follows the path)."""
+    Q = np.asarray(Q, dtype=float).reshape(-1, scene.robot.nq)
+    hit = np.asarray(scene.in_collision_batch(Q, T_body_object))
+    margin = float(getattr(scene, "support_d_safe", 0.0))
+    if getattr(scene, "support", None) is not None and margin > 0 and not hit.all():
+        rest = np.flatnonzero(~hit)
+        hit[rest] = scene.in_collision_batch(Q[rest], T_body_object, groups=("support",), margin=margin)
+    return hit
 
 
 def _follow(
@@ -819,7 +842,7 @@ def servo_step(
                         path_state["path_wait_since"] = None
                 if path is not None and index < len(path):
                     q_js, index = _follow(robot, arms, q_ref, path, index, config)
-                    if scene is None or not scene.in_collision(q_js, now):
+                    if scene is None or not _blocked(scene, q_js, ahead)[0]:
                         path_state.update(path_index=index, path_wait_since=None)
                         q_js = _apertures(robot, q_js, arms, open_ap)
                         return _out(q_js, open_ap, False, pe, re, "pre_catch", phase, since)
@@ -831,7 +854,7 @@ def servo_step(
                     q_wait = _apertures(robot, q_ref.copy(), arms, open_ap)
                     # (an arm the object swings into is left to the Cartesian servo's dampers)
                     if t - waited < config.pre_catch_wait - 1e-9 and (
-                            scene is None or not scene.in_collision(q_wait, now)):
+                            scene is None or not scene.in_collision(q_wait, ahead)):
                         path_state["path_wait_since"] = waited
                         return _out(q_wait, open_ap, False, pe, re, "pre_catch_wait", phase, since)
             T_goal = _standoff_poses(robot, arms, q_meas, target.T_body_tcp(ahead), target.approach_distance, config)
@@ -896,7 +919,7 @@ def _track(
     tasks = _tasks(robot, arms, limited, config, approach=approach)
     q_cmd, reason = _ik(robot, arms, q_ref, tasks, config, scene, T_body_object,
                         grasping=phase in (Phase.CLOSE_IN, Phase.CLOSE), twist=twist)
-    if reason not in ("relaxed", "collision"):  # an escape from a collision may go faster
+    if reason not in ("undamped", "relaxed", "collision"):  # an escape from a collision may go faster
         q_cmd = _tcp_bounded(robot, arms, q_ref, q_cmd, speed * config.dt + feed)
     if reason not in ("collision", "hold"):  # a refused step holds the roll too
         q_cmd = _align_rolls(robot, arms, q_cmd, q_ref, T, config, planned)  # the roll moves no TCP

@@ -324,7 +324,7 @@ def test_while_no_pre_catch_path_is_clear_the_arms_wait_then_servo_in_cartesian_
         q = lag.step(q, cmd.q_cmd, config.dt)
     waited = reasons.index(next(r for r in reasons if r != "pre_catch_wait"))
     assert waited == pytest.approx(0.5 / config.dt, abs=1)
-    assert set(reasons[waited:]) <= {"step", "converged", "relaxed"}
+    assert set(reasons[waited:]) <= {"step", "converged", "undamped", "relaxed"}
     assert np.abs(q - robot.home).max() > 0.05  # then the Cartesian servo moved the arms
 
 

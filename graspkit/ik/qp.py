@@ -160,10 +160,11 @@ def _damper_rows(
     """Rows ``G Δθ <= h`` of the velocity dampers (``guard``: the no-crossing rows
     ``Δd >= −(d − d_safe)`` of pairs found beyond ``d_influence``); with the object's ``twist``
     the object and support side moves by ``nᵀ v_b dt`` during the step."""
-    d_safe = scene.d_safe
+    d_safe = _pair_d_safe(scene, dist.pair)
     span = config.d_influence - d_safe
-    if span <= 0:
-        raise ConfigError("d_influence", f"must exceed the scene's d_safe={d_safe}, got {config.d_influence}")
+    if np.any(span <= 0):
+        raise ConfigError("d_influence", f"must exceed the scene's d_safe={float(np.max(d_safe))}, "
+                          f"got {config.d_influence}")  # fmt: skip
     # ḋ = nᵀ(J_b(p_b) − J_a(p_a)) Δθ/dt for the witness points fixed to their links; the
     # damper asks ḋ·dt >= −gain (d − d_safe), i.e. −(∂d/∂θ) Δθ <= gain (d − d_safe)
     rows = -scene.distance_jacobian(q, dist, v_idx)
@@ -173,7 +174,7 @@ def _damper_rows(
     drift = dt * _approach_rates(dist, T_body_object, twist)
     if guard:
         return rows, dist.distance - target + drift
-    gain = min(config.xi * dt / span, 1.0)
+    gain = np.minimum(config.xi * dt / span, 1.0)
     return rows, gain * (dist.distance - target) + drift
 
 
@@ -218,9 +219,19 @@ def _too_close(scene: Any, q: FloatArray, idx: np.ndarray, x: FloatArray, T_body
     (``d_now``) that the step does not bring closer: those may only move away."""
     q_next = q.copy()
     q_next[idx] += x
-    pairs, d_next = scene.closer_than(q_next, scene.d_safe - _SLACK, T_body_object, arms=arms)
-    return [k for k, d in zip(pairs.tolist(), d_next.tolist())
-            if d < min(scene.d_safe, d_now.get(k, np.inf)) - _SLACK]
+    widest = max(scene.d_safe, getattr(scene, "support_d_safe", scene.d_safe))
+    pairs, d_next = scene.closer_than(q_next, widest - _SLACK, T_body_object, arms=arms)
+    own = _pair_d_safe(scene, pairs)
+    return [k for k, d, s in zip(pairs.tolist(), d_next.tolist(), own.tolist())
+            if d < min(s, d_now.get(k, np.inf)) - _SLACK]
+
+
+def _pair_d_safe(scene: Any, pairs: Any) -> FloatArray:
+    """Each pair's damper clearance (a scene without per-group values: its ``d_safe``)."""
+    per_pair = getattr(scene, "pair_d_safe", None)
+    if per_pair is None:
+        return np.full(len(pairs), float(scene.d_safe))
+    return np.asarray(per_pair(pairs), dtype=float)
 
 
 def qp_step(
