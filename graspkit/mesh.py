@@ -331,5 +331,28 @@ def _nominal_mass(info: Path) -> float:
     return mass
 
 
-__all__ = ["HASH_DECIMALS", "MAX_EXTENT", "MIN_GRASPABLE", "ObjectMesh", "ScaleSuggestion", "geometry_sha256",
-           "load_mesh", "mesh_from_trimesh", "repaired_mesh", "suggest_scale"]
+def even_surface_samples(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> tuple[FloatArray, IntArray]:
+    """Up to ``count`` points spread evenly over a mesh's surface, and their face indices.
+
+    trimesh's ``sample_surface_even`` rejects points closer than a radius it derives from the
+    area, so it returns fewer than asked (about 80 % on the crawlers) and logs a warning on every
+    call, which lands in every user's terminal during a tracked episode. The shortfall is part of
+    the method (the models and the visibility scores were measured with it), so it is kept and
+    the warning is not printed.
+    """
+    import logging
+
+    if count < 1:
+        raise ConfigError("count", f"must be >= 1, got {count}")
+    log = logging.getLogger("trimesh")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        points, faces = trimesh.sample.sample_surface_even(mesh, int(count), seed=seed)
+    finally:
+        log.setLevel(level)
+    return np.asarray(points, dtype=float), np.asarray(faces, dtype=np.int64)
+
+
+__all__ = ["HASH_DECIMALS", "MAX_EXTENT", "MIN_GRASPABLE", "ObjectMesh", "ScaleSuggestion", "even_surface_samples",
+           "geometry_sha256", "load_mesh", "mesh_from_trimesh", "repaired_mesh", "suggest_scale"]

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from graspkit.errors import ConfigError
+from graspkit.mesh import even_surface_samples
 from graspkit.perception.camera import PointCloud
 from graspkit.transforms import axis_angle_to_matrix, invert, log_so3, make_transform, skew
 from graspkit.typed import BoolArray, FloatArray, Transform
@@ -126,7 +127,7 @@ class ObjectModel:
             c = np.broadcast_to(c, (len(mesh.faces), 3))
         if c.shape != (len(mesh.faces), 3):
             raise ConfigError("model.colour", f"need (3,) or ({len(mesh.faces)}, 3), got {c.shape}")
-        points, faces = trimesh.sample.sample_surface_even(mesh, n_points, seed=seed)
+        points, faces = even_surface_samples(mesh, n_points, seed=seed)
         return cls(PointCloud(points=points, normals=mesh.face_normals[faces], colours=c[faces]))
 
 

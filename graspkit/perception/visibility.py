@@ -29,6 +29,7 @@ import numpy as np
 import trimesh
 
 from graspkit.errors import ConfigError
+from graspkit.mesh import even_surface_samples
 from graspkit.perception.camera import CameraIntrinsics
 from graspkit.perception.raster import ZBuffer
 from graspkit.transforms import invert
@@ -94,7 +95,7 @@ class VisibilityModel:
         self.min_in_view, self.min_unoccluded = float(min_in_view), float(min_unoccluded)
         self.vertices = np.asarray(tm.vertices, dtype=float)
         self.faces = np.asarray(tm.faces, dtype=np.int64)
-        points, _ = trimesh.sample.sample_surface_even(tm, n_points, seed=0)
+        points, _ = even_surface_samples(tm, n_points, seed=0)
         self.points: FloatArray = np.vstack([np.asarray(points, dtype=float), self.vertices[:: max(1, len(self.vertices) // 500)]])
 
     @classmethod
