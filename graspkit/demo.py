@@ -269,7 +269,8 @@ def simulate(
     scenario, _ = resolve_scenario(robot, db, scenario, visibility=gate_on)
     scene, grasp_scene = scenes or make_scenes(robot, db, support=scenario.support, T_body_object=scenario.T_body_object)
     if plan is None:
-        plan = plan_grasps(robot, db, scenario.T_body_object, robot.home, PlannerConfig(), scene=scene)
+        plan = plan_grasps(robot, db, scenario.T_body_object, robot.home, planner_config(robot, scenario, perception=perception),
+                           scene=scene)  # fmt: skip
     target = GraspTarget.from_plan(plan)  # raises with why_empty when the plan is empty
     results: list[EpisodeResult] = []
     near = _visibility_gate(robot, db, scenario) if gate_on else None
@@ -336,7 +337,8 @@ def simulate_physics(
     support = scenario.support
     scene, grasp_scene = scenes or make_scenes(robot, db, support=support, T_body_object=scenario.T_body_object)
     if plan is None:
-        plan = plan_grasps(robot, db, scenario.T_body_object, robot.home, PlannerConfig(), scene=scene)
+        plan = plan_grasps(robot, db, scenario.T_body_object, robot.home, planner_config(robot, scenario, perception=perception),
+                           scene=scene)  # fmt: skip
     target = GraspTarget.from_plan(plan)
     world = physics_world(robot, db, scenario, config.physics, support)
     results = []
@@ -357,6 +359,32 @@ def simulate_physics(
         results.append(run_physics_episode(robot, db, replace(episode, estimates=source), target, world, config,
                                            scene=scene, grasp_scene=grasp_scene))  # fmt: skip
     return PhysicsSimulationResult(tuple(results)), plan
+
+
+def planner_config(robot: Robot, scenario: ScenarioConfig, *, perception: bool = False) -> PlannerConfig:
+    """The planner settings of a scenario: the defaults, and with ``perception`` the execution
+    spread widened by the sensor's systematic depth error at the planned range.
+
+    A depth camera's calibration reads every depth a fixed fraction too far or too near (the D435
+    model: 0.5 %, 2.1 mm at the crawler's 0.42 m): the tracker cannot see it, so every estimate sits
+    that far along the view, and a grasp must hold with its TCP moved by it. The spread is
+    ``hypot(pose_uncertainty position, depth_scale_error × range)`` (the bias's sign and direction
+    are not known to the planner). On the paper's crawler, rendered frames through the D435 model:
+    50 % of 20 episodes grasped with the default spread, 100 % with the widened one
+    (``docs/perception.md``).
+    """
+    config = PlannerConfig()
+    if not perception:
+        return config
+    from graspkit.perception.sensor import SensorConfig
+
+    sensor = SensorConfig.named(scenario.sensor) if isinstance(scenario.sensor, str) else scenario.sensor
+    if robot.camera_frame is None or not sensor.depth_scale_error:
+        return config
+    T_body_camera = robot.frame_pose(robot.camera_frame, robot.home)
+    distance = float(np.linalg.norm(scenario.T_body_object[:3, 3] - T_body_camera[:3, 3]))
+    sigma_p, sigma_r = config.pose_uncertainty
+    return replace(config, pose_uncertainty=(float(np.hypot(sigma_p, abs(sensor.depth_scale_error) * distance)), sigma_r))
 
 
 def _perception(robot: Robot, db: GraspDatabase, scenario: ScenarioConfig, seed: int) -> Any:
@@ -478,6 +506,7 @@ __all__ = [
     "load_database",
     "make_scenes",
     "physics_world",
+    "planner_config",
     "run_demo",
     "simulate",
     "simulate_physics",

@@ -212,7 +212,7 @@ def test_urdf_comparison_takes_float_noise_and_flags_a_nanometre_origin() -> Non
 def test_the_generator_check_flags_a_changed_parameter(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     gen = _generator()
     params = json.loads(gen.PARAMS.read_text())
-    params["camera"]["pitch_down_deg"] = 45.0
+    params["camera"]["pitch_down_deg"] += 10.0
     changed = tmp_path / "aerial_dual_arm.json"
     changed.write_text(json.dumps(params))
     monkeypatch.setattr(gen, "PARAMS", changed)

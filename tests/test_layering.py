@@ -14,7 +14,7 @@ LAYERS = {
     "gripper": 0.75, "robot": 1, "mesh": 1,
     "support": 1.5,
     "contacts": 2, "collision": 2, "reach": 2,
-    "candidates": 3, "ik": 3, "perception": 3,
+    "candidates": 3, "ik": 3, "perception": 3.25,
     "capability": 3.5,
     "quality": 4,
     "database": 5,

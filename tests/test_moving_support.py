@@ -270,3 +270,26 @@ def test_the_plan_weighs_quality_by_the_hold_probability() -> None:
     assert all(g.hold_probability == 1.0 for g in plain.grasps)
     with pytest.raises(ConfigError, match="pose_uncertainty"):
         PlannerConfig(pose_uncertainty=(0.001, -1.0))
+
+
+def test_planning_for_perception_widens_the_spread_by_the_sensors_depth_bias_at_the_range() -> None:
+    """``planner_config(perception=True)``: the position spread is hypot(the servo's, the D435's
+    0.5 % depth-scale error times the camera-to-object distance); an ideal sensor or noisy truth
+    keep the defaults."""
+    from dataclasses import replace
+
+    from graspkit.demo import ScenarioConfig, planner_config
+    from graspkit.perception.sensor import SensorConfig
+
+    robot = _robot("aerial_dual_arm_4dof")
+    scenario = ScenarioConfig(object_pose=_POSE)
+    default = PlannerConfig()
+    distance = np.linalg.norm(scenario.T_body_object[:3, 3] - robot.frame_pose(robot.camera_frame, robot.home)[:3, 3])
+    got = planner_config(robot, scenario, perception=True).pose_uncertainty
+    bias = SensorConfig.d435().depth_scale_error * distance
+    assert bias > 0.001
+    assert got[0] == pytest.approx(np.hypot(default.pose_uncertainty[0], bias))
+    assert got[1] == default.pose_uncertainty[1]
+    assert planner_config(robot, scenario).pose_uncertainty == default.pose_uncertainty
+    assert planner_config(robot, replace(scenario, sensor="ideal"), perception=True).pose_uncertainty == \
+        default.pose_uncertainty

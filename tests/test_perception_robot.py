@@ -193,12 +193,24 @@ def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
     return out
 
 
+def _hidden_shares(mesh, seq, frames) -> np.ndarray:
+    """Per frame, the share of the object's own pixels (rendered alone) that the robot hides."""
+    from graspkit.perception.raster import ZBuffer
+
+    out = []
+    for frame, T in zip(frames, seq.T_camera_object):
+        alone = ZBuffer(CAMERA.width, CAMERA.height, CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy)
+        alone.draw(mesh.vertices, mesh.faces, T)
+        out.append(1.0 - (frame.labels == 0).sum() / np.isfinite(alone.depth).sum())
+    return np.array(out)
+
+
 def test_view_consistency_accepts_the_true_pose_behind_the_arms_and_refuses_a_turned_one(sweep) -> None:
     from graspkit.perception.tracker import view_consistency, view_score
     from graspkit.transforms import rpy_to_matrix
 
     mesh, seq, _, frames = sweep
-    k = int(np.argmax([(f.labels == ROBOT).sum() for f in frames]))
+    k = int(np.argmax(_hidden_shares(mesh, seq, frames)))  # the frame where the arms hide the most of it
     model = ObjectModel.from_mesh(mesh, OBJECT_COLOUR)
     T = seq.T_camera_object[k]
     c = mesh.bounds.mean(axis=0)

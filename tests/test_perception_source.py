@@ -17,8 +17,9 @@ from graspkit.perception.source import perception_source
 from graspkit.robot import load_robot
 from graspkit.transforms import make_transform, pose_from_xyz_rpy
 
-#: a hover pose where the camera sees the whole tracked crawler (docs/perception.md)
-T_BODY_OBJECT = pose_from_xyz_rpy((0.10, 0.05, -0.60, 0.0, 0.0, np.pi))
+#: a hover pose where the camera sees the whole tracked crawler (the camera-scored hover pose,
+#: docs/perception.md)
+T_BODY_OBJECT = pose_from_xyz_rpy((0.50, 0.0, -0.45, 0.0, 0.0, np.pi / 2))
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +81,7 @@ def test_the_kinematic_loop_runs_on_rendered_frames_from_frame_to_servo(robot) -
     from graspkit.simulator import SimConfig
 
     db = load_database("tracked_crawler", "strong")
-    scenario = ScenarioConfig(object_pose=(0.10, 0.075, -0.625, 0.0, 0.0, np.pi))   # the camera-scored hover pose
+    scenario = ScenarioConfig(object_pose=(0.50, 0.0, -0.45, 0.0, 0.0, np.pi / 2))   # the camera-scored hover pose
     result, plan = simulate(robot, db, scenario, episodes=1, seed=0, perception=True,
                             config=SimConfig(duration=1.5, record=True))  # fmt: skip
     episode = result.episodes[0]

@@ -59,14 +59,27 @@ def robot():
     return load_robot("aerial_dual_arm_4dof")
 
 
+def _grippers_in_view(robot) -> np.ndarray:
+    """Joints that put each TCP 0.3 m out along the camera's view, 6 cm left and right of its axis
+    (position IK from home), whatever the camera's pitch."""
+    from graspkit.ik import IKTask, solve_ik
+    from graspkit.transforms import transform_points
+
+    T_body_camera = robot.frame_pose(robot.camera_frame, robot.home)
+    q = robot.home.copy()
+    for arm, side in zip(robot.arm_names, (-0.06, 0.06)):  # image x is the body's right
+        goal = make_transform(None, transform_points(T_body_camera, [[side, 0.0, 0.3]])[0])
+        result = solve_ik(robot, arm, goal, q, task=IKTask(T_body_target=goal, mode="position"))
+        assert result.converged, arm
+        q = robot.with_arm(q, arm, np.asarray(result.q)[robot.arm_q_indices(arm)])
+    return q
+
+
 def test_the_share_the_arms_hide_matches_embree_ray_casting(robot) -> None:
     view = RobotView(robot)
     plate = trimesh.creation.box((0.3, 0.3, 0.01))
     T_camera_object = make_transform(None, [0.0, 0.05, 0.55])
-    q = robot.home.copy()
-    for arm, sign in zip(robot.arm_names, (1.0, -1.0)):
-        i = robot.arm_q_indices(arm)
-        q[i[0]], q[i[1]], q[i[2]] = sign * 0.9, -0.3, 1.0  # grippers across the view
+    q = _grippers_in_view(robot)
     model = VisibilityModel(CAMERA, plate, view, resolution=0.5)
     got = model.score(T_camera_object, configurations=[q, robot.home])
     # reference: first hits along each pixel ray of the half-resolution camera
@@ -157,14 +170,22 @@ def test_the_hover_score_is_the_share_in_view_and_zero_where_the_camera_loses_th
 
     score = HoverVisibility.for_robot(robot, tracked.mesh(), oscillation=0.02, attitude=0.01)
     points = score.model.points
-    below = pose_from_xyz_rpy([0.10, 0.0, -0.70, 0.0, 0.0, 0.0])      # under the camera (origin off centre)
-    aside = pose_from_xyz_rpy([0.35, 0.0, -0.35, 0.0, 0.0, 0.0])      # where the arms reach best
-    assert score(robot, below) == pytest.approx(1.0) and _seen_share(robot, points, below, 0.02, 0.01) == 1.0
+    T_body_camera = robot.frame_pose(robot.camera_frame, robot.home)
+    centre = np.asarray(tracked.mesh().trimesh.bounds).mean(axis=0)
+
+    def at(angle: float, distance: float = 0.6) -> np.ndarray:
+        """The upright object centred on a ray turned ``angle`` from the optical axis toward the
+        image's bottom (the camera's y), ``distance`` from the camera: whatever its pitch."""
+        ray = T_body_camera[:3, :3] @ np.array([0.0, np.sin(angle), np.cos(angle)])
+        return pose_from_xyz_rpy([*(T_body_camera[:3, 3] + distance * ray - centre), 0.0, 0.0, 0.0])
+
+    ahead, aside = at(0.0), at(np.radians(50.0))
+    assert score(robot, ahead) == pytest.approx(1.0) and _seen_share(robot, points, ahead, 0.02, 0.01) == 1.0
     assert score(robot, aside) == 0.0 and _seen_share(robot, points, aside, 0.02, 0.01) < 0.6
     # between the two, the factor is 0 exactly where brute force finds more than 1 % outside
     factors = []
-    for x in np.linspace(0.1, 0.3, 9):
-        T = pose_from_xyz_rpy([x, 0.0, -0.7, 0.0, 0.0, 0.0])
+    for angle in np.radians(np.linspace(0.0, 30.0, 9)):
+        T = at(angle)
         factor, brute = score(robot, T), _seen_share(robot, points, T, 0.02, 0.0)
         factors.append(factor)
         if brute < 0.99:                      # the model's tilt margin is conservative: it may refuse more
@@ -209,10 +230,15 @@ def test_simulate_with_the_camera_picks_a_visible_hover_pose_or_says_none_is(rob
     assert score(robot, chosen) > 0
     plan = next(p.plan for p in search.poses if np.allclose(p.T_body_object, chosen))
     assert score.unoccluded(robot, chosen, plan.grasps[0]).ok
-    # the paper's crawler (0.27 m across) is never wholly in the straight-down camera's view where
-    # the 4-DoF arms have dual grasps (they reach it at most 0.4 m under the body): a clear error
+    # the paper's crawler (0.27 m across) too, with the camera pitched forward (straight down it
+    # was never wholly in view where the 4-DoF arms have dual grasps)
+    crawler = load_database("crawler", "strong")
+    scenario, search = resolve_scenario(robot, crawler, ScenarioConfig(object_pose=None), visibility=True)
+    score = HoverVisibility.for_robot(robot, crawler.mesh(), oscillation=scenario.oscillation, attitude=scenario.attitude)
+    assert search is not None and score(robot, scenario.T_body_object) > 0
+    # a sway no view margin absorbs leaves no pose: a clear error
     with pytest.raises(ConfigError, match="camera sees"):
-        resolve_scenario(robot, load_database("crawler", "strong"), ScenarioConfig(object_pose=None), visibility=True)
+        resolve_scenario(robot, crawler, ScenarioConfig(object_pose=None, oscillation=0.3), visibility=True)
 
 
 def test_hover_cli_with_the_camera_prints_the_view_of_each_pose(capsys) -> None:
@@ -223,5 +249,5 @@ def test_hover_cli_with_the_camera_prints_the_view_of_each_pose(capsys) -> None:
     assert main(["hover", "tracked_crawler", "--camera", "--top", "1", "--json"]) == 0
     row = json.loads(capsys.readouterr().out)["poses"][0]
     assert row["dual_grasps"] > 0 and row["camera"]["in_view"] >= 0.99 and 0.7 <= row["camera"]["unoccluded"] <= 1.0
-    assert main(["hover", "crawler", "--camera", "--top", "1"]) == 1
+    assert main(["hover", "crawler", "--camera", "--oscillation", "0.3", "--top", "1"]) == 1
     assert "whole object in the camera's view" in capsys.readouterr().out

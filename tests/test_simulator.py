@@ -206,7 +206,8 @@ def test_perception_estimates_render_track_and_arrive_after_the_latency():
 
     robot, db, _, _ = _setup()
     T_bc = robot.frame_pose(robot.camera_frame, robot.home)
-    T_bo = pose_from_xyz_rpy((0.184, 0.0, -0.493, 0.0, 0.0, 1.57))  # 0.35 m below the camera
+    ahead = T_bc[:3, 3] + 0.45 * T_bc[:3, 2]  # 0.45 m out along the optical axis
+    T_bo = pose_from_xyz_rpy((*ahead, 0.0, 0.0, 1.57))
     source = PerceptionEstimates(SimulatedPerception(db.mesh(), seed=0, initial_pose=invert(T_bc) @ T_bo),
                                  rate=30.0, latency=0.05)  # fmt: skip
     got = []

@@ -89,9 +89,15 @@ def test_fingers_open_symmetrically_about_the_tcp_along_the_closing_axis() -> No
     np.testing.assert_allclose(b, [0.0, 0.04, 0.0], atol=1e-12)
 
 
-def test_camera_optical_frame_looks_straight_down_with_x_right() -> None:
-    robot = load_robot("aerial_dual_arm_4dof")
-    T = robot.frame_pose("camera_color_optical_frame", robot.home)
-    z, x = T[:3, 2], T[:3, 0]
-    np.testing.assert_allclose(z, [0.0, 0.0, -1.0], atol=1e-12)  # optical axis down
-    np.testing.assert_allclose(x, [0.0, -1.0, 0.0], atol=1e-12)  # image x = body right
+def test_camera_optical_frame_looks_forward_and_down_by_its_pitch_with_x_right() -> None:
+    import json
+
+    params = json.loads((Path(__file__).resolve().parents[1] / "urdf" / "aerial_dual_arm.json").read_text())
+    pitch = np.radians(params["camera"]["pitch_down_deg"])
+    for name in ("aerial_dual_arm_4dof", "aerial_dual_arm_6dof"):
+        robot = load_robot(name)
+        T = robot.frame_pose("camera_color_optical_frame", robot.home)
+        z, x = T[:3, 2], T[:3, 0]
+        np.testing.assert_allclose(z, [np.cos(pitch), 0.0, -np.sin(pitch)], atol=1e-12)  # forward, pitched down
+        np.testing.assert_allclose(x, [0.0, -1.0, 0.0], atol=1e-12)  # image x = body right
+        np.testing.assert_allclose(T[:3, 3], params["camera"]["xyz"], atol=1e-12)

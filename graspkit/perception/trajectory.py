@@ -85,8 +85,8 @@ def pipe_camera(view: str = "side") -> Transform:
     """``T_camera_world`` of the sequence's static camera.
 
     ``side``: 0.64 m from the pipe top, 45° down from the side (+x), the view of Fig. 13.
-    ``above``: 0.55 m straight above the pipe top, image x across the pipe: a level UAV hovering
-    before a grasp, with its camera looking down between its arms (what ``--arms`` uses).
+    ``above``: 0.55 m straight above the pipe top, image x across the pipe: the view of a UAV's
+    camera looking at the object before a grasp, its arms in front of it (what ``--arms`` uses).
     """
     top = PIPE_AXIS_HEIGHT + PIPE_RADIUS
     if view == "side":
@@ -159,21 +159,32 @@ def pipe_renderer(
 def arm_sweep(robot: Any, stamps: ArrayLike, period: float = 6.0) -> FloatArray:
     """Joints ``(n, nq)`` of both arms sweeping through the camera's view at times ``stamps`` [s].
 
-    Each arm turns its base yaw back and forth (about ±60°, the two arms a quarter period apart)
-    with the forearm reaching forward, so its gripper crosses the image from the side towards
-    the centre and back; shoulder and elbow swing a little so the arm's depth changes too. The
-    other joints stay at home. Made for a robot whose camera looks down between the arms (the
-    bundled aerial robots), at 0.3–0.45 m from the camera: in front of the pipe sequence's object.
+    Each gripper travels back and forth across the image, from its own side (the left arm on the
+    image's right, the body's left) toward the centre and a little past it, at 0.30–0.42 m from
+    the camera and up and down the image by ±3 cm, the two arms a quarter period apart: the
+    targets are points in the robot's own camera frame, reached by position IK warm-started along
+    the sweep, so it holds for any camera mount in front of the arms (the bundled aerial robots:
+    in front of the pipe sequence's object, which sits 0.55–0.64 m from the camera). A target an
+    arm cannot reach leaves it where the previous one took it.
     """
+    from graspkit.ik import IKTask, solve_ik
+    from graspkit.transforms import transform_points
+
     t = np.asarray(stamps, dtype=float)
     Q = np.tile(np.asarray(robot.home, dtype=float), (len(t), 1))
-    for k, arm in enumerate(robot.arm_names):
-        i = robot.arm_q_indices(arm)
-        sign = 1.0 if k % 2 == 0 else -1.0  # mirrored arms turn inwards with opposite yaw
-        phase = 2 * np.pi * t / period + k * np.pi / 2
-        Q[:, i[0]] = sign * (0.1 + 1.05 * np.sin(phase))
-        Q[:, i[1]] = -0.3 + 0.2 * np.sin(2 * np.pi * t / (1.5 * period) + k)
-        Q[:, i[2]] = 1.0 + 0.3 * np.sin(2 * np.pi * t / (1.2 * period) + 2 * k)
+    T_body_camera = robot.frame_pose(robot.camera_frame, robot.home) if robot.camera_frame else np.eye(4)
+    q = np.asarray(robot.home, dtype=float).copy()
+    for i, ti in enumerate(t):
+        for k, arm in enumerate(robot.arm_names):
+            side = -1.0 if k % 2 == 0 else 1.0  # image x is the body's right: the left arm enters from x < 0
+            phase = 2 * np.pi * ti / period + k * np.pi / 2
+            p_camera = [side * (0.05 + 0.08 * np.cos(phase)), 0.03 * np.sin(2 * phase), 0.30 + 0.04 * np.sin(phase)]
+            goal = make_transform(None, transform_points(T_body_camera, [p_camera])[0])
+            result = solve_ik(robot, arm, goal, q, task=IKTask(T_body_target=goal, mode="position"), restarts=0,
+                              max_iters=60)  # fmt: skip
+            if result.converged:
+                q = robot.with_arm(q, arm, np.asarray(result.q)[robot.arm_q_indices(arm)])
+        Q[i] = q
     return np.clip(Q, robot.lower, robot.upper)
 
 

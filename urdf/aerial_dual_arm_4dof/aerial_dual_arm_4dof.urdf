@@ -143,7 +143,7 @@
     </collision>
   </link>
   <joint name="camera_joint" type="fixed">
-    <origin xyz="0.1 0 -0.1" rpy="0 1.570796326795 0" />
+    <origin xyz="0.1 0 -0.1" rpy="0 0.785398163397 0" />
     <parent link="body" />
     <child link="camera_link" />
   </joint>
