@@ -1,5 +1,11 @@
 """Build a grasp database: contacts → candidates → quality, and the metadata that describes it.
 
+:func:`build_params` checks a build's inputs and gives their plain-JSON form (its hash,
+:func:`build_key`, keys the cache); :func:`run_pipeline` runs the stages on those parameters and
+returns the result objects with the metadata, which :meth:`GraspDatabase.build
+<graspkit.database.GraspDatabase.build>` wraps as a database. The module knows nothing of the
+database class, so the class can build without an import cycle.
+
 The quality model of a single parallel gripper is the soft-finger one by default: two hard point
 contacts can never resist a torque about the line joining them, so they are never in force
 closure. The torsional friction ``soft_mu`` is a length (the largest moment about the normal per
@@ -15,13 +21,13 @@ import hashlib
 import json
 import time
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from graspkit import __version__
+from graspkit.database.columns import QUALITY_FIELDS
 from graspkit.database.format import FORMAT_VERSION
-from graspkit.database.grasp_database import DEFAULT_RESOLUTION, GraspDatabase
 from graspkit.errors import ConfigError
 from graspkit.progress import Progress
 from graspkit.typed import FloatArray
@@ -33,6 +39,10 @@ if TYPE_CHECKING:
     from graspkit.mesh import ObjectMesh
     from graspkit.quality import GraspQuality
 
+#: Ray-grid spacing of a database by default [m]: 5 mm puts 3-4 rays across the real crawler's
+#: 20 mm handle bars (the paper's 15 mm, kept as :func:`graspkit.contacts.generate_contacts`'
+#: default for its timing comparisons, leaves the crawler 29 candidates against 316).
+DEFAULT_RESOLUTION = 0.005
 #: Radius [m] of the finger-pad contact patch the default torsional friction assumes.
 DEFAULT_PAD_RADIUS = 0.005
 #: Density [kg/m³] of the object mass stored in the metadata when the mesh has no nominal mass
@@ -106,26 +116,23 @@ def _stats(obj: Any) -> dict[str, Any]:
     return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in raw.items()}
 
 
-def build_database(
-    mesh: ObjectMesh,
-    gripper: Gripper,
-    resolution: float = DEFAULT_RESOLUTION,
-    *,
-    mu: float = 0.5,
-    edges: int = 8,
-    soft_mu: float | None = None,
-    n_roll: int = 8,
-    directions: FloatArray | int | None = None,
-    progress: bool = False,
-) -> GraspDatabase:
-    """Run the pipeline on ``mesh`` (see :meth:`GraspDatabase.build` for the arguments)."""
+class PipelineResult(NamedTuple):
+    """What one run of the pipeline makes: the stages' results (object frame) and the metadata."""
+
+    pairs: ContactPairs
+    candidates: GraspCandidates
+    quality: GraspQuality
+    meta: dict[str, Any]
+
+
+def run_pipeline(mesh: ObjectMesh, gripper: Gripper, params: Mapping[str, Any], *, progress: bool = False) -> PipelineResult:
+    """Run contacts → candidates → quality on ``mesh`` with the checked ``params`` of
+    :func:`build_params` (see :meth:`GraspDatabase.build <graspkit.database.GraspDatabase.build>`
+    for what each one means); ``progress`` reports each stage on stderr."""
     from graspkit.candidates import generate_candidates
     from graspkit.contacts import generate_contacts
     from graspkit.quality import QualityConfig
 
-    params = build_params(
-        gripper, resolution, mu=mu, edges=edges, soft_mu=soft_mu, n_roll=n_roll, directions=directions
-    )
     config = QualityConfig(mu=params["mu"], edges=params["edges"], soft_mu=params["soft_mu"])
     extra = params["directions"]
     seconds: dict[str, float] = {}
@@ -146,9 +153,9 @@ def build_database(
         seconds["quality"] = time.perf_counter() - start - seconds["contacts"] - seconds["candidates"]
         bar.update()
     seconds["total"] = time.perf_counter() - start
-    meta = _metadata(mesh, gripper, params, config, pairs, candidates)
+    meta = _metadata(mesh, gripper, dict(params), config, pairs, candidates)
     meta["build_seconds"] = {k: round(v, 6) for k, v in seconds.items()}
-    return GraspDatabase.from_results(mesh, pairs, candidates, quality, meta)
+    return PipelineResult(pairs, candidates, quality, meta)
 
 
 def _score(candidates: GraspCandidates, mesh: ObjectMesh, config: Any, progress: bool) -> GraspQuality:
@@ -167,9 +174,7 @@ def _score(candidates: GraspCandidates, mesh: ObjectMesh, config: Any, progress:
                 )  # fmt: skip
             )
             bar.update(sl.stop - sl.start)
-    return GraspQuality(
-        **{f: np.concatenate([getattr(q, f) for q in parts]) for f in ("force_closure", "ferrari_canny", "volume", "task")}
-    )
+    return GraspQuality(**{f: np.concatenate([getattr(q, f) for q in parts]) for f in QUALITY_FIELDS})
 
 
 def _metadata(
@@ -212,41 +217,3 @@ def _metadata(
         "build_params": params,
         "build_key": build_key(params),
     }
-
-
-# --- columns -> pipeline objects (used by GraspDatabase's lazy properties) -----------------------
-
-
-def pairs_from_columns(meta: Mapping[str, Any], columns: Mapping[str, np.ndarray]) -> ContactPairs:
-    """The ``ContactPairs`` of a database (arrays are the database's read-only views)."""
-    from graspkit.contacts import ContactPairs, ContactStats
-
-    directions = np.array(meta.get("directions", np.zeros((0, 3))), dtype=float).reshape(-1, 3)
-    directions.flags.writeable = False
-    stats = meta.get("contact_stats") or {}
-    return ContactPairs(
-        points=columns["pairs/points"], normals=columns["pairs/normals"], width=columns["pairs/width"],
-        ray_index=columns["pairs/ray_index"], folds=columns["pairs/folds"], directions=directions,
-        resolution=float(meta.get("resolution", np.nan)),
-        stats=ContactStats(**{f.name: stats.get(f.name, -1) for f in dataclasses.fields(ContactStats)}),
-    )  # fmt: skip
-
-
-def candidates_from_columns(meta: Mapping[str, Any], columns: Mapping[str, np.ndarray]) -> GraspCandidates:
-    """The ``GraspCandidates`` of a database (object frame)."""
-    from graspkit.candidates import CandidateStats, GraspCandidates
-
-    stats = meta.get("candidate_stats") or {}
-    return GraspCandidates(
-        T_object_tcp=columns["candidates/T_object_tcp"], width=columns["candidates/width"],
-        pair_index=columns["candidates/pair_index"], roll=columns["candidates/roll"],
-        points=columns["candidates/points"], normals=columns["candidates/normals"],
-        stats=CandidateStats(**{f.name: stats.get(f.name, -1) for f in dataclasses.fields(CandidateStats)}),
-    )  # fmt: skip
-
-
-def quality_from_columns(meta: Mapping[str, Any], columns: Mapping[str, np.ndarray]) -> GraspQuality:
-    """The ``GraspQuality`` of a database."""
-    from graspkit.quality import GraspQuality
-
-    return GraspQuality(**{f: columns[f"quality/{f}"] for f in ("force_closure", "ferrari_canny", "volume", "task")})

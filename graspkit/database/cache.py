@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from graspkit.assets import asset_dir
-from graspkit.database.build import build_database, build_key, build_params
+from graspkit.database.build import DEFAULT_RESOLUTION, build_key, build_params
 from graspkit.database.format import read_metadata
-from graspkit.database.grasp_database import DEFAULT_RESOLUTION, GraspDatabase
+from graspkit.database.grasp_database import GraspDatabase, build_database
 from graspkit.errors import AssetNotFound, DatabaseError
 from graspkit.typed import FloatArray
 
@@ -92,10 +92,7 @@ def cached(
             _log.warning("%s: build key %s, expected %s; rebuilding", path, db.meta.get("build_key"), key)
         except DatabaseError as exc:
             _log.warning("damaged cache entry, rebuilding: %s", exc)
-    db = build_database(
-        mesh, gripper, resolution, mu=mu, edges=edges, soft_mu=soft_mu, n_roll=n_roll,
-        directions=directions, progress=progress,
-    )  # fmt: skip
+    db = build_database(mesh, gripper, params, progress=progress)
     try:
         folder.mkdir(parents=True, exist_ok=True)
         db.save(path)

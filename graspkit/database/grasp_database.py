@@ -23,14 +23,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from graspkit.database import format as fmt
+from graspkit.database.build import DEFAULT_RESOLUTION, PipelineResult, build_params, run_pipeline
+from graspkit.database.columns import (
+    candidates_from_columns,
+    columns_from_results,
+    pairs_from_columns,
+    quality_from_columns,
+)
 from graspkit.errors import ConfigError, CorruptDatabase, MeshMismatch, UnknownNameError
 from graspkit.transforms import check_transform
 from graspkit.typed import BoolArray, FloatArray, IntArray, Transform, readonly
-
-#: Ray-grid spacing of a database by default [m]: 5 mm puts 3-4 rays across the real crawler's
-#: 20 mm handle bars (the paper's 15 mm, kept as :func:`graspkit.contacts.generate_contacts`'
-#: default for its timing comparisons, leaves the crawler 29 candidates against 316).
-DEFAULT_RESOLUTION = 0.005
 
 if TYPE_CHECKING:
     from graspkit.candidates import GraspCandidates
@@ -115,7 +117,7 @@ class GraspDatabase:
         meta: Mapping[str, Any],
     ) -> GraspDatabase:
         """A database from pipeline results (object frame) and metadata; counts are filled in."""
-        columns = _columns_from_results(mesh, pairs, candidates, quality)
+        columns = columns_from_results(mesh, pairs, candidates, quality)
         meta = dict(meta)
         meta["counts"] = _counts(columns)
         db = cls(meta, columns)
@@ -154,12 +156,10 @@ class GraspDatabase:
             progress: report each stage on stderr (a bar on a terminal, a few plain lines in a
                 log; :mod:`graspkit.progress`).
         """
-        from graspkit.database.build import build_database
-
-        return build_database(
-            mesh, gripper, resolution, mu=mu, edges=edges, soft_mu=soft_mu, n_roll=n_roll,
-            directions=directions, progress=progress,
-        )  # fmt: skip
+        params = build_params(
+            gripper, resolution, mu=mu, edges=edges, soft_mu=soft_mu, n_roll=n_roll, directions=directions
+        )
+        return build_database(mesh, gripper, params, progress=progress)
 
     @classmethod
     def load(cls, path: str | Path, *, mesh: ObjectMesh | None = None, verify: bool = True) -> GraspDatabase:
@@ -316,22 +316,16 @@ class GraspDatabase:
     @cached_property
     def pairs(self) -> ContactPairs:
         """The contact pairs (object frame, outward normals)."""
-        from graspkit.database.build import pairs_from_columns
-
         return pairs_from_columns(self.meta, self.columns)
 
     @cached_property
     def candidates(self) -> GraspCandidates:
         """The gripper candidates (object frame)."""
-        from graspkit.database.build import candidates_from_columns
-
         return candidates_from_columns(self.meta, self.columns)
 
     @cached_property
     def quality(self) -> GraspQuality:
         """The quality of each candidate with this database's quality model."""
-        from graspkit.database.build import quality_from_columns
-
         return quality_from_columns(self.meta, self.columns)
 
     # --- queries ----------------------------------------------------------------------------
@@ -437,6 +431,13 @@ class GraspDatabase:
         )  # fmt: skip
 
 
+def build_database(mesh: ObjectMesh, gripper: Gripper, params: Mapping[str, Any], *, progress: bool = False) -> GraspDatabase:
+    """The database of one pipeline run on ``mesh`` with the checked ``params`` of
+    :func:`~graspkit.database.build.build_params` (:meth:`GraspDatabase.build` checks them first)."""
+    result: PipelineResult = run_pipeline(mesh, gripper, params, progress=progress)
+    return GraspDatabase.from_results(mesh, result.pairs, result.candidates, result.quality, result.meta)
+
+
 def _counts(columns: Mapping[str, np.ndarray]) -> dict[str, int]:
     return {
         "pairs": len(columns["pairs/width"]),
@@ -462,13 +463,3 @@ def _check_consistency(meta: dict[str, Any], columns: Mapping[str, np.ndarray], 
             where, f"candidate pair_index in [{int(index.min())}, {int(index.max())}], "
             f"only {counts['pairs']} pairs",
         )  # fmt: skip
-
-
-def _columns_from_results(mesh: Any, pairs: Any, candidates: Any, quality: Any) -> dict[str, np.ndarray]:
-    """Columns of :data:`~graspkit.database.format.SCHEMA` from the pipeline's result objects."""
-    source = {"mesh": mesh, "pairs": pairs, "candidates": candidates, "quality": quality}
-    columns = {}
-    for name in fmt.SCHEMA:
-        group, field = name.split("/")
-        columns[name] = np.asarray(getattr(source[group], field))
-    return columns
