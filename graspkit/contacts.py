@@ -176,6 +176,10 @@ def ray_directions(directions: ArrayLike | None = None, n_directions: int = 0) -
 
 def _basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Two unit vectors completing ``d`` to a right-handed orthonormal frame."""
+    # transforms.orthonormal_basis's rule, kept apart on purpose: the norm of one vector goes
+    # through BLAS's dot, the batched one through numpy's sum, and they round differently in the
+    # last bit for about one direction in six; these bits place the ray grid of every database
+    # built with extra directions (the axis directions of the bundled ones are exact either way)
     e = np.zeros(3)
     e[np.argmin(np.abs(d))] = 1.0
     u = np.cross(d, e)

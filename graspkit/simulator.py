@@ -30,7 +30,7 @@ from graspkit.perception.ekf import EkfConfig, ekf_init, ekf_predict, ekf_update
 from graspkit.perception.source import PerceptionSource
 from graspkit.robot import Robot
 from graspkit.servo import GraspTarget, Phase, ServoConfig, ServoState, lag_lead_time, servo_step
-from graspkit.transforms import invert, log_so3, transform_points
+from graspkit.transforms import invert, transform_points, twist_between
 from graspkit.typed import FloatArray, Transform
 
 #: mission machine states in which the servo drives the arms toward the grasp
@@ -470,7 +470,7 @@ def run_episode(
             estimate = invert(T_wb) @ T_wo_hat
             # relative velocity from the body's past odometry, the filtered object held fixed
             T_bo_before = invert(T_wb_prev) @ T_wo_hat
-            twist = _twist(T_bo_before, estimate, dt)
+            twist = twist_between(T_bo_before, estimate, dt)
             # and its acceleration from the odometry's last two twists (an IMU would give it)
             if twist_prev is not None:
                 accel = (twist - twist_prev) / dt
@@ -591,12 +591,6 @@ def run_episode(
         estimates=n_estimates, events=events,
         final_key=state.key, trace=trace, t_near=float(t_near), perception=perception,
     )  # fmt: skip
-
-
-def _twist(T0: Transform, T1: Transform, dt: float) -> FloatArray:
-    """Twist ``[v, ω]`` (frame axes, about the moving origin) taking ``T0`` to ``T1`` in ``dt``."""
-    w = log_so3(T1[:3, :3] @ T0[:3, :3].T) / dt
-    return np.concatenate([(T1[:3, 3] - T0[:3, 3]) / dt, w])
 
 
 def _key_text(key: tuple[Any, ...] | None) -> str:

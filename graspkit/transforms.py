@@ -126,10 +126,37 @@ def skew(v: ArrayLike) -> FloatArray:
     return S
 
 
+def twist_between(T0: ArrayLike, T1: ArrayLike, dt: float) -> FloatArray:
+    """The constant twist ``[v, ω]`` that :func:`advance` moves ``T0`` by to reach ``T1`` in
+    ``dt`` [s]: the origin's velocity and the angular velocity, both in the parent's axes."""
+    A, B = np.asarray(T0, dtype=float), np.asarray(T1, dtype=float)
+    w = log_so3(B[:3, :3] @ A[:3, :3].T) / dt
+    return np.concatenate([(B[:3, 3] - A[:3, 3]) / dt, w])
+
+
+def orthonormal_basis(axis: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Two unit vectors ``u, v`` (each ``(..., 3)``) completing unit ``axis (..., 3)`` to the
+    right-handed orthonormal frame ``(u, v, axis)``.
+
+    ``u = normalize(axis × e_k)`` with ``e_k`` the coordinate axis of smallest ``|axis_k|`` (the
+    first on ties: never degenerate, and a fixed choice, which the friction cones of
+    ``graspkit.quality`` rely on), ``v = axis × u``. Compiled twin:
+    ``graspkit._transforms_kernels.orthonormal_basis3``.
+    """
+    a = np.asarray(axis, dtype=float)
+    e = np.zeros(a.shape)
+    np.put_along_axis(e, np.argmin(np.abs(a), axis=-1)[..., None], 1.0, axis=-1)
+    u = np.cross(a, e)
+    # |a × e_k| >= sqrt(2/3) for a unit a, so the division is always safe
+    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    return u, np.cross(a, u)
+
+
 def log_so3(R: ArrayLike) -> FloatArray:
     """Rotation vectors ``(..., 3)`` (axis × angle [rad]) of rotation matrices ``(..., 3, 3)``.
 
-    Numerically safe near 0 and π (the case a naive ``arccos`` formula gets wrong).
+    Numerically safe near 0 and π (the case a naive ``arccos`` formula gets wrong). Compiled
+    twin for one matrix: ``graspkit._transforms_kernels.log3``.
     """
     R = np.asarray(R, dtype=float)
     cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) * 0.5, -1.0, 1.0)

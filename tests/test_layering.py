@@ -10,7 +10,8 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "graspkit"
 
 LAYERS = {
-    "errors": 0, "typed": 0, "progress": 0, "transforms": 0.5, "assets": 0.5, "repair": 0.5, "_raster": 0.5,
+    "errors": 0, "typed": 0, "progress": 0, "transforms": 0.5, "_transforms_kernels": 0.5, "assets": 0.5, "repair": 0.5,
+    "_raster": 0.5,
     "gripper": 0.75, "robot": 1, "mesh": 1,
     "support": 1.5,
     "contacts": 2, "collision": 2, "reach": 2,

@@ -20,6 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
+from graspkit._transforms_kernels import log3
 from graspkit.progress import announce_compiles
 
 announce_compiles()  # one line on stderr when these kernels are first compiled
@@ -126,39 +127,6 @@ def _fk_ws(q, jA, jB, jC, jp0, jaxis, jrev, jqi, jcol, R_tcp, p_tcp, dof, R_out,
             J_out[0, col] = z0
             J_out[1, col] = z1
             J_out[2, col] = z2
-
-
-@njit(cache=True, inline="always")
-def log3(R, out):  # pragma: no cover
-    """Rotation vector of a rotation matrix, safe near 0 and π."""
-    cos = (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5
-    cos = min(1.0, max(-1.0, cos))
-    angle = math.acos(cos)
-    w0 = R[2, 1] - R[1, 2]
-    w1 = R[0, 2] - R[2, 0]
-    w2 = R[1, 0] - R[0, 1]
-    if angle < 1e-6:
-        f = 0.5 + angle * angle / 12.0
-        out[0], out[1], out[2] = w0 * f, w1 * f, w2 * f
-    elif angle > math.pi - 1e-4:
-        # axis from the symmetric part, exact for any angle: (R + Rᵀ)/2 − cos I = (1 − cos) k kᵀ;
-        # sign from the antisymmetric part, which still carries sin θ k
-        one_m = 1.0 - cos
-        best = 0
-        for i in range(1, 3):
-            if R[i, i] > R[best, best]:
-                best = i
-        k = np.empty(3)
-        for r in range(3):
-            k[r] = ((R[r, best] + R[best, r]) * 0.5 - (cos if r == best else 0.0)) / one_m
-        n = math.sqrt(k[0] * k[0] + k[1] * k[1] + k[2] * k[2])
-        k0, k1, k2 = k[0] / n, k[1] / n, k[2] / n
-        if k0 * w0 + k1 * w1 + k2 * w2 < 0:
-            k0, k1, k2 = -k0, -k1, -k2
-        out[0], out[1], out[2] = k0 * angle, k1 * angle, k2 * angle
-    else:
-        f = angle / (2.0 * math.sin(angle))
-        out[0], out[1], out[2] = w0 * f, w1 * f, w2 * f
 
 
 @njit(cache=True)

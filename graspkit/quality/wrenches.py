@@ -24,8 +24,10 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
+from graspkit._transforms_kernels import orthonormal_basis3
 from graspkit.errors import ConfigError
 from graspkit.progress import announce_compiles
+from graspkit.transforms import orthonormal_basis
 from graspkit.typed import FloatArray
 
 announce_compiles()  # one line on stderr when these kernels are first compiled
@@ -79,16 +81,10 @@ def tangent_frames(normals: ArrayLike) -> tuple[FloatArray, FloatArray]:
 
     ``t1 = normalize(n × e_k)`` with ``e_k`` the axis of smallest ``|n_k|`` (first on ties) and
     ``t2 = n × t1``; fixing the frame makes ε independent of how an implementation happens to turn
-    the cone polygon.
+    the cone polygon. This is :func:`graspkit.transforms.orthonormal_basis` (the compiled
+    wrench fill uses its twin).
     """
-    n = np.asarray(normals, dtype=float)
-    k = np.argmin(np.abs(n), axis=-1)
-    e = np.zeros(n.shape)
-    np.put_along_axis(e, k[..., None], 1.0, axis=-1)
-    t1 = np.cross(n, e)
-    # |n × e_k| >= sqrt(2/3) for a unit n, so the division is always safe
-    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
-    return t1, np.cross(n, t1)
+    return orthonormal_basis(normals)
 
 
 def cone_edges(normals: ArrayLike, mu: float, edges: int) -> FloatArray:
@@ -107,25 +103,14 @@ def cone_edges(normals: ArrayLike, mu: float, edges: int) -> FloatArray:
 @numba.njit(cache=True, nogil=True)
 def _fill_wrenches(p, n, c, inv_rho, mu, cos_t, sin_t, soft_mu, W):  # type: ignore[no-untyped-def]
     """Compiled ``W[g, i, j] = [f_j ; (p_i − c_g) × f_j / rho_g]`` (numpy temporaries for a
-    (10000, 4, 8, 6) batch cost ten times more); the same tangent rule as :func:`tangent_frames`."""
+    (10000, 4, 8, 6) batch cost ten times more); the tangents of :func:`tangent_frames` by its
+    compiled twin."""
     N, k = p.shape[0], p.shape[1]
     m = cos_t.shape[0]
     for g in range(N):
         for i in range(k):
             nx, ny, nz = n[g, i, 0], n[g, i, 1], n[g, i, 2]
-            ax, ay, az = abs(nx), abs(ny), abs(nz)
-            # t1 = normalize(n × e_k), e_k the axis of smallest |n_k|, the first on ties
-            if ax <= ay and ax <= az:
-                t1x, t1y, t1z = 0.0, nz, -ny
-            elif ay <= az:
-                t1x, t1y, t1z = -nz, 0.0, nx
-            else:
-                t1x, t1y, t1z = ny, -nx, 0.0
-            inv = 1.0 / np.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
-            t1x, t1y, t1z = t1x * inv, t1y * inv, t1z * inv
-            t2x = ny * t1z - nz * t1y
-            t2y = nz * t1x - nx * t1z
-            t2z = nx * t1y - ny * t1x
+            t1x, t1y, t1z, t2x, t2y, t2z = orthonormal_basis3(nx, ny, nz)
             rx = p[g, i, 0] - c[g, 0]
             ry = p[g, i, 1] - c[g, 1]
             rz = p[g, i, 2] - c[g, 2]

@@ -13,6 +13,7 @@ from numpy.typing import ArrayLike
 
 from graspkit.errors import ConfigError
 from graspkit.gripper import Gripper
+from graspkit.transforms import orthonormal_basis
 from graspkit.typed import FloatArray, IntArray, Transform
 
 #: Colour of values that have no quality (NaN: not scored, no force closure) [RGB 0..1].
@@ -165,20 +166,6 @@ def cone_mesh(
     one = np.stack([np.zeros(segments, dtype=np.int64), 1 + k, 1 + (k + 1) % segments], axis=1)
     faces = one[None] + (segments + 1) * np.arange(len(p))[:, None, None]
     return vertices.reshape(-1, 3), faces.reshape(-1, 3)
-
-
-def orthonormal_basis(axis: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """Two unit vectors ``u, v`` (each (m, 3)) with ``(u, v, axis)`` right-handed orthonormal.
-
-    ``axis``: (m, 3) unit vectors.
-    """
-    a = np.asarray(axis, dtype=float).reshape(-1, 3)
-    # cross with the world axis least aligned with a: never degenerate
-    helper = np.eye(3)[np.argmin(np.abs(a), axis=1)]
-    u = np.cross(a, helper)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    v = np.cross(a, u)
-    return u, v
 
 
 def line_segments(starts: ArrayLike, ends: ArrayLike) -> FloatArray:
