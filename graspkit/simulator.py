@@ -383,11 +383,321 @@ def grasp_success(
     return ok, worst
 
 
-# --- the loop ---------------------------------------------------------------------------------------
+# --- the steps of a tick ----------------------------------------------------------------------------
 
 
 def _state(mission: Any, machine: str) -> str:
     return str(mission.states[machine])
+
+
+@dataclass(frozen=True, eq=False)
+class TickEstimate:
+    """What the estimate step gives the rest of a tick.
+
+    Attributes:
+        T_body_object: the servo's object pose, or None before the first estimate arrived.
+        twist: relative velocity ``[v, ω]`` for the servo's feed-forward, or None.
+        acceleration: relative acceleration for the servo's prediction over its lead, or None.
+        arrived: estimates that arrived this tick.
+    """
+
+    T_body_object: Transform | None
+    twist: FloatArray | None = None
+    acceleration: FloatArray | None = None
+    arrived: int = 0
+
+
+class EstimateFeed:
+    """The estimate step: the estimates arriving at a tick, through the pose filter, to the servo.
+
+    Without a filter the servo gets the latest raw estimate and no velocity. With one and
+    ``SimConfig.odometry`` the filter runs in the world frame (each estimate placed with the body
+    pose at its capture time), its pose at the tick comes back to the body with the body's current
+    pose, the relative velocity is the finite twist from the last tick's body pose (the filtered
+    object held fixed) and its change over the last two ticks the acceleration; with
+    ``acceleration_feed`` the twist is moved half a tick forward with it (a difference is the
+    velocity half a tick ago) and the acceleration passed on. Without odometry the filter runs on
+    the body-frame estimates and gives the velocity itself.
+    """
+
+    def __init__(self, config: SimConfig, uav: Any) -> None:
+        self.filter = PoseFilter(config.filter) if config.filter is not None else None
+        self.odometry = config.odometry
+        self.acceleration_feed = config.acceleration_feed
+        self.uav = uav
+        self.latest: Transform | None = None
+        self.count = 0
+        self._T_wb_prev = np.asarray(uav.T_world_body(0.0))
+        self._twist_prev: FloatArray | None = None
+
+    def step(self, batch: Sequence[tuple[float, Transform]], t: float, dt: float, T_wb: Transform) -> TickEstimate:
+        """Fuse the ``(capture time [s], T_body_object)`` estimates arriving at tick ``t`` [s] and
+        give the servo's estimate at ``t`` (``T_wb``: the body's pose now; ``dt``: the tick)."""
+        self.count += len(batch)
+        for stamp, T_est in batch:
+            self.latest = T_est
+            if self.filter is not None:
+                frame = np.asarray(self.uav.T_world_body(stamp)) if self.odometry else np.eye(4)
+                self.filter.update(frame @ T_est, stamp)
+        T_wb_prev, self._T_wb_prev = self._T_wb_prev, T_wb
+        if self.latest is None or self.filter is None:
+            return TickEstimate(self.latest, arrived=len(batch))
+        if not self.odometry:
+            estimate, twist = self.filter.at(t)
+            return TickEstimate(estimate, twist, arrived=len(batch))
+        T_wo_hat, _ = self.filter.at(t)
+        estimate = invert(T_wb) @ T_wo_hat
+        # relative velocity from the body's past odometry, the filtered object held fixed
+        twist = twist_between(invert(T_wb_prev) @ T_wo_hat, estimate, dt)
+        # and its acceleration from the odometry's last two twists (an IMU would give it)
+        accel = None if self._twist_prev is None else (twist - self._twist_prev) / dt
+        self._twist_prev = twist
+        if accel is None or not self.acceleration_feed:
+            return TickEstimate(estimate, twist, arrived=len(batch))
+        return TickEstimate(estimate, twist + 0.5 * dt * accel, accel, arrived=len(batch))
+
+
+class MissionSignals:
+    """The mission step: the paper's signals from what a tick saw, then the machines' own step.
+
+    ``found`` and ``grasps_ready`` with the first estimate (the grasps were planned for this
+    object beforehand); then each tick, until it is sent, the UAV's tracking module checks that
+    the object is in position (``Episode.near``, or at once without one) and sends ``near``; the
+    machines step with whether an estimate arrived (their watchdog); ``e_stop`` at ``stop_at``.
+    """
+
+    def __init__(self, mission: Any, near: Any = None, stop_at: float | None = None) -> None:
+        self.mission, self.near, self.stop_at = mission, near, stop_at
+        self.found = False
+        self.t_near = float("nan")
+
+    def step(self, t: float, estimate: TickEstimate, q: FloatArray, grasp: GraspTarget) -> tuple[bool, bool]:
+        """The signals of tick ``t`` [s] (``grasp``: the one the arms head for, at joints ``q``).
+
+        Returns:
+            ``(stop, home)``: the arms are emergency-stopped; the arms must go home.
+        """
+        mission = self.mission
+        if estimate.arrived and not self.found:
+            self.found = True
+            mission.emit("found", t)
+            mission.emit("grasps_ready", t)  # the plan was made for this object beforehand
+        if self.found and not np.isfinite(self.t_near):
+            # the UAV hovers within the arms' range; its tracking module sends `near` once the
+            # object is also in position for the camera (paper Fig. 6b)
+            T = estimate.T_body_object
+            ok = self.near is None or (T is not None and self.near.in_position(t, T, q, grasp))
+            if mission.track(t, bool(ok)):
+                self.t_near = t
+        mission.step(t, estimate=bool(estimate.arrived))
+        if self.stop_at is not None and t >= self.stop_at and _state(mission, "arms") != "emergency_stop":
+            mission.emit("e_stop", t)
+        return _state(mission, "arms") == "emergency_stop", bool(mission.arms_should_home(t))
+
+
+class FallbackChecks:
+    """The fallback step: the monitor gets each tick's estimate, and re-checks the current grasp
+    every ``check_period`` [s] while the arms approach it; a switch tells the mission
+    ``unreachable``. Without a monitor (None) the grasp never changes."""
+
+    def __init__(self, monitor: Any, mission: Any, check_period: float) -> None:
+        self.monitor, self.mission, self.check_period = monitor, mission, check_period
+        self.next_check = 0.0
+
+    def current(self, default: GraspTarget) -> GraspTarget:
+        """The grasp the servo must execute now (``default`` without a monitor)."""
+        return self.monitor.current if self.monitor is not None else default
+
+    def step(self, t: float, T_body_object: Transform | None, q: FloatArray, T_wb: Transform, phase: Phase) -> None:
+        """Publish the estimate of tick ``t`` [s] (none yet: nothing) and check when one is due."""
+        if self.monitor is None or T_body_object is None:
+            return
+        # the task metric re-ranks with the weight along the tilted body's gravity
+        self.monitor.publish(t, T_body_object, q, gravity_body=T_wb[:3, :3].T @ _GRAVITY_WORLD)
+        if t + 1e-12 >= self.next_check and phase in (Phase.APPROACH, Phase.CLOSE_IN):
+            self.next_check = t + self.check_period
+            result = self.monitor.check(t)
+            if result is not None and result.event is not None:
+                self.mission.emit("unreachable", t)
+
+
+def servo_tick(
+    robot: Robot,
+    state: ServoState,
+    grasp: GraspTarget,
+    estimate: TickEstimate,
+    config: ServoConfig,
+    *,
+    t: float,
+    q: FloatArray,
+    closure: FloatArray,
+    mission: Any,
+    monitor: Any = None,
+    scenes: tuple[Any, Any] = (None, None),
+    home: bool = False,
+    stop: bool = False,
+) -> tuple[Any, ServoState]:
+    """The servo step: :func:`~graspkit.servo.servo_step` on the joints and gripper closures
+    sensed at tick ``t``, and what the mission and the monitor learn from its phase.
+
+    The servo drives the arms only while the planner machine is approaching or grasping, or once
+    the grippers close (else it gets no target and holds or homes them); it checks the
+    ``scenes[1]`` (finger contact allowed) while closing in and closing, ``scenes[0]`` otherwise.
+    Entering ``close_in`` sends ``in_approach``; ``close`` freezes the monitor (no switch while
+    the grippers close).
+
+    Returns:
+        ``(command, state)`` of :func:`~graspkit.servo.servo_step`.
+    """
+    active = _state(mission, "planner") in _PLANNER_SERVOING or state.phase in (Phase.CLOSE, Phase.HOLD)
+    scene, grasp_scene = scenes
+    use_scene = grasp_scene if state.phase in (Phase.CLOSE_IN, Phase.CLOSE) and grasp_scene is not None else scene
+    before = state.phase
+    state = state.sensed(q, closure=closure, t=t)
+    cmd, state = servo_step(
+        robot, state, grasp if active else None, estimate.T_body_object if active else None, config,
+        scene=use_scene, home=home, stop=stop, estimate_velocity=estimate.twist if active else None,
+        estimate_acceleration=estimate.acceleration if active else None,
+    )  # fmt: skip
+    if before is Phase.APPROACH and cmd.phase is Phase.CLOSE_IN:
+        mission.emit("in_approach", t)
+    if cmd.phase is Phase.CLOSE and monitor is not None:
+        monitor.freeze()
+    return cmd, state
+
+
+def world_step(
+    robot: Robot,
+    lag: Any,
+    q: FloatArray,
+    cmd: Any,
+    arms: Sequence[str],
+    closure: FloatArray,
+    open_aperture: FloatArray,
+    dt: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The world between a tick and the next: the arms follow ``cmd.q_cmd`` through ``lag``, the
+    grippers close at their own pace.
+
+    Until they are told to close, each arm's fingers open to the commanded aperture; while closing,
+    a gripper of closure ``c`` (0 open, 1 closed) sits at ``(1 − c)`` times the aperture it opened
+    to plus ``c`` times the commanded (closed) one.
+
+    Returns:
+        ``(q_next, closure, open_aperture)``: the joints at the next tick, each gripper's closure
+        and the aperture [m] its fingers last opened to.
+    """
+    if cmd.phase not in (Phase.CLOSE, Phase.HOLD):
+        open_aperture = cmd.aperture.copy()
+    q_next = np.asarray(lag.step(q, cmd.q_cmd, dt))
+    closing = np.asarray(cmd.gripper_close, dtype=bool)
+    closure = np.asarray(lag.gripper_step(closure, closing, dt), dtype=float)
+    if closing.any():
+        for j, arm in enumerate(arms):
+            a = (1.0 - closure[j]) * open_aperture[j] + closure[j] * cmd.aperture[j]
+            q_next = robot.set_aperture(q_next, arm, float(a))
+    return q_next, closure, open_aperture
+
+
+class TickMetrics:
+    """The tick metrics of ``docs/servo.md``, accumulated over an episode.
+
+    A joint's speed is the lag's fastest instant, the tick's start: ``|q_cmd − q| / τ`` (the actual
+    motion over the tick when τ = 0), against the velocity limits; a tick violates the limits when
+    a joint is faster than its limit or out of its range at the tick's end. With a scene, the arms'
+    clearance to the airframe and the support at the tick's end (capped at ``clearance_range``),
+    and the ticks with an arm inside the airframe's safe volume or inside the support.
+    """
+
+    def __init__(self, robot: Robot, time_constant: float, clearance_range: float) -> None:
+        self.robot, self.time_constant, self.clearance_range = robot, time_constant, clearance_range
+        self.arm_q = np.concatenate([robot.arm_q_indices(a) for a in robot.arm_names])
+        self.velocity_limit = robot.velocity_limit[np.concatenate([robot.arm_v_indices(a) for a in robot.arm_names])]
+        self.max_speed = self.max_ratio = 0.0
+        self.violations = self.intrusions = self.support_hits = 0
+        self.min_clearance = np.inf
+
+    def add(self, q: FloatArray, q_cmd: FloatArray, q_next: FloatArray, dt: float,
+            T_body_object: Transform, scene: Any = None) -> None:  # fmt: skip
+        """Count one tick from joints ``q`` commanded to ``q_cmd``, reaching ``q_next`` after ``dt``."""
+        robot, arm_q, tau = self.robot, self.arm_q, self.time_constant
+        gap = np.abs(q_cmd[arm_q] - q[arm_q])
+        speed = gap / tau if tau > 0 else np.abs(q_next[arm_q] - q[arm_q]) / dt
+        self.max_speed = max(self.max_speed, float(speed.max()))
+        ratio = float(np.max(speed / self.velocity_limit))
+        self.max_ratio = max(self.max_ratio, ratio)
+        if ratio > 1.0 + 1e-6 or not robot.within_limits(q_next):
+            self.violations += 1
+        if scene is None:
+            return
+        d = scene.distances(q_next, T_body_object, pairs=("airframe", "support"), max_distance=self.clearance_range)
+        clear = min(d.minimum, self.clearance_range)
+        self.min_clearance = min(self.min_clearance, clear)
+        inside = d.distance < 0
+        group = np.asarray(d.group)
+        self.intrusions += int(np.any(inside & (group == "airframe")))
+        self.support_hits += int(np.any(inside & (group == "support")))
+
+
+class EpisodeTrace:
+    """The per-tick record of an episode (``SimConfig.record``; keys in ``docs/servo.md``)."""
+
+    KEYS = ("time", "q", "q_cmd", "q_next", "T_world_body", "T_world_object", "T_body_object_estimate", "phase",
+            "grasp_key", "closure")  # fmt: skip
+
+    def __init__(self) -> None:
+        self.rows: dict[str, list[Any]] = {k: [] for k in self.KEYS}
+
+    def add(self, t: float, q: FloatArray, cmd: Any, q_next: FloatArray, T_wb: Transform, T_wo: Transform,
+            estimate: Transform | None, closure: FloatArray) -> None:  # fmt: skip
+        """One tick: its time [s], joints, command, next joints, true poses, estimate, closures."""
+        rows = self.rows
+        rows["time"].append(t)
+        rows["q"].append(q.copy())
+        rows["q_cmd"].append(cmd.q_cmd.copy())
+        rows["q_next"].append(q_next.copy())
+        rows["T_world_body"].append(T_wb)
+        rows["T_world_object"].append(T_wo)
+        rows["T_body_object_estimate"].append(np.full((4, 4), np.nan) if estimate is None else estimate)
+        rows["phase"].append(cmd.phase.value)
+        rows["grasp_key"].append(_key_text(cmd.key))
+        rows["closure"].append(closure.copy())
+
+    def arrays(self, events: tuple[Any, ...]) -> dict[str, Any]:
+        """The trace of :attr:`EpisodeResult.trace`: one array a key, and the switch events."""
+        out: dict[str, Any] = {k: np.asarray(v) for k, v in self.rows.items()}
+        out["events"] = events
+        return out
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How an episode ended: ``success``, ``reason`` (``grasped``, ``missed``, ``timeout`` or
+    ``stopped``), when the grippers finished closing [s] and the largest contact error [m]."""
+
+    success: bool = False
+    reason: str = "timeout"
+    time_to_grasp: float = float("nan")
+    contact_error: float = float("nan")
+
+
+def judge_grasp(
+    robot: Robot,
+    db: Any,
+    target: GraspTarget,
+    q: FloatArray,
+    T_body_object: Transform,
+    open_aperture: FloatArray,
+    t: float,
+    tolerance: float | None = None,
+) -> Outcome:
+    """The success judgement of grippers that finished closing at tick ``t`` [s]: :func:`grasp_success`
+    at the joints ``q`` and the true object pose ``T_body_object`` of that instant."""
+    success, error = grasp_success(robot, db, target, q, T_body_object, open_aperture, tolerance)
+    return Outcome(success=success, reason="grasped" if success else "missed", time_to_grasp=t, contact_error=error)
+
+
+# --- the loop ---------------------------------------------------------------------------------------
 
 
 def run_episode(
@@ -400,7 +710,9 @@ def run_episode(
     scene: Any = None,
     grasp_scene: Any = None,
 ) -> EpisodeResult:
-    """Simulate one episode from hover to grasp (or timeout).
+    """Simulate one episode from hover to grasp (or timeout): each tick the true poses, the
+    estimate step, the mission's signals, the fallback checks, the servo, the world to the next
+    tick and the tick's metrics, until the grippers have closed and the grasp is judged.
 
     Args:
         robot: the robot.
@@ -415,181 +727,68 @@ def run_episode(
     Returns:
         :class:`EpisodeResult`.
     """
-    sc = config.servo
-    dt = sc.dt
+    dt = config.servo.dt
     mission, monitor, lag = episode.mission, episode.monitor, episode.lag
-    n_ticks = int(np.floor(config.duration / dt + 1e-9)) + 1
-    arm_q = np.concatenate([robot.arm_q_indices(a) for a in robot.arm_names])
-    arm_v = np.concatenate([robot.arm_v_indices(a) for a in robot.arm_names])
-    vmax = robot.velocity_limit[arm_v]
-    tau = float(getattr(lag, "time_constant", 0.0))
     T_body_camera = robot.frame_pose(robot.camera_frame, robot.home) if robot.camera_frame else np.eye(4)
-
     q = robot.home.copy()
     closure = np.zeros(len(target.arms))
     open_aperture = np.array([float(np.sum(q[robot.finger_q_indices(a)])) for a in target.arms])
     state = ServoState.initial(robot, q)
     for signal in ("start", "take_off_done", "reached"):
         mission.emit(signal, 0.0)
-    found = False
-    t_near = np.nan
-    n_estimates = 0
-    latest: Transform | None = None
-    pose_filter = PoseFilter(config.filter) if config.filter is not None else None
-    T_wb_prev = np.asarray(episode.uav.T_world_body(0.0))
-    twist_prev: FloatArray | None = None
-    next_check = 0.0
-    held: Transform | None = None
-    min_clear = np.inf
-    max_speed = max_ratio = 0.0
-    violations = intrusions = support_hits = 0
-    success, reason, t_grasp, contact_err = False, "timeout", np.nan, np.nan
-    rec: dict[str, list[Any]] = {k: [] for k in ("time", "q", "q_cmd", "q_next", "T_world_body", "T_world_object",
-                                                 "T_body_object_estimate", "phase", "grasp_key", "closure")}  # fmt: skip
-
-    for k in range(n_ticks):
+    feed = EstimateFeed(config, episode.uav)
+    signals = MissionSignals(mission, episode.near, config.stop_at)
+    checks = FallbackChecks(monitor, mission, config.check_period)
+    metrics = TickMetrics(robot, float(getattr(lag, "time_constant", 0.0)), config.clearance_range)
+    trace = EpisodeTrace() if config.record else None
+    outcome = Outcome()
+    for k in range(int(np.floor(config.duration / dt + 1e-9)) + 1):
         t = k * dt
         T_wb = np.asarray(episode.uav.T_world_body(t))
-        T_wo = T_wb @ held if held is not None else np.asarray(episode.obj.T_world_object(t))
+        T_wo = np.asarray(episode.obj.T_world_object(t))
         T_bo = invert(T_wb) @ T_wo
         batch = episode.estimates.poll(t, dt, T_bo, T_body_camera, q=q, T_world_body=T_wb)
-        arrived = bool(batch)
-        n_estimates += len(batch)
-        for stamp, T_est in batch:
-            latest = T_est
-            if pose_filter is not None:
-                frame = np.asarray(episode.uav.T_world_body(stamp)) if config.odometry else np.eye(4)
-                pose_filter.update(frame @ T_est, stamp)
-        twist = accel = None
-        if latest is None:
-            estimate = None
-        elif pose_filter is None:
-            estimate = latest
-        elif config.odometry:
-            T_wo_hat, _ = pose_filter.at(t)
-            estimate = invert(T_wb) @ T_wo_hat
-            # relative velocity from the body's past odometry, the filtered object held fixed
-            T_bo_before = invert(T_wb_prev) @ T_wo_hat
-            twist = twist_between(T_bo_before, estimate, dt)
-            # and its acceleration from the odometry's last two twists (an IMU would give it)
-            if twist_prev is not None:
-                accel = (twist - twist_prev) / dt
-            twist_prev = twist
-            if accel is not None and config.acceleration_feed:
-                twist = twist + 0.5 * dt * accel  # the difference is the velocity half a tick ago
-        else:
-            estimate, twist = pose_filter.at(t)
-        T_wb_prev = T_wb
-        if arrived and not found:
-            found = True
-            mission.emit("found", t)
-            mission.emit("grasps_ready", t)  # the plan was made for this object beforehand
-        if found and not np.isfinite(t_near):
-            # the UAV hovers within the arms' range; its tracking module sends `near` once the
-            # object is also in position for the camera (paper Fig. 6b)
-            current = monitor.current if monitor is not None else target
-            ok = episode.near is None or (estimate is not None and episode.near.in_position(t, estimate, q, current))
-            if mission.track(t, bool(ok)):
-                t_near = t
-        mission.step(t, estimate=arrived)
-        if config.stop_at is not None and t >= config.stop_at and _state(mission, "arms") != "emergency_stop":
-            mission.emit("e_stop", t)
-        stop = _state(mission, "arms") == "emergency_stop"
-        home = bool(mission.arms_should_home(t))
-
-        if monitor is not None and estimate is not None:
-            # the task metric re-ranks with the weight along the tilted body's gravity
-            monitor.publish(t, estimate, q, gravity_body=T_wb[:3, :3].T @ _GRAVITY_WORLD)
-            if t + 1e-12 >= next_check and state.phase in (Phase.APPROACH, Phase.CLOSE_IN):
-                next_check = t + config.check_period
-                result = monitor.check(t)
-                if result is not None and result.event is not None:
-                    mission.emit("unreachable", t)
-        grasp = monitor.current if monitor is not None else target
-        active = _state(mission, "planner") in _PLANNER_SERVOING or state.phase in (Phase.CLOSE, Phase.HOLD)
-        use_scene = grasp_scene if state.phase in (Phase.CLOSE_IN, Phase.CLOSE) and grasp_scene is not None else scene
-        before = state.phase
-        state = state.sensed(q, closure=closure, t=t)
-        cmd, state = servo_step(
-            robot, state, grasp if active else None, estimate if active else None, sc,
-            scene=use_scene, home=home, stop=stop, estimate_velocity=twist if active else None,
-            estimate_acceleration=accel if active and config.acceleration_feed else None,
-        )  # fmt: skip
-        if before is Phase.APPROACH and cmd.phase is Phase.CLOSE_IN:
-            mission.emit("in_approach", t)
-        if cmd.phase is Phase.CLOSE and monitor is not None:
-            monitor.freeze()
-        if cmd.phase not in (Phase.CLOSE, Phase.HOLD):
-            open_aperture = cmd.aperture.copy()
-
-        # the world: arms lag their command, grippers close at their own pace
-        q_next = np.asarray(lag.step(q, cmd.q_cmd, dt))
-        closing = np.asarray(cmd.gripper_close, dtype=bool)
-        closure = np.asarray(lag.gripper_step(closure, closing, dt), dtype=float)
-        if closing.any():
-            for j, arm in enumerate(target.arms if state.target is None else state.target.arms):
-                a = (1.0 - closure[j]) * open_aperture[j] + closure[j] * cmd.aperture[j]
-                q_next = robot.set_aperture(q_next, arm, float(a))
-
-        # metrics of this tick: the lag's fastest instant is the tick's start, |q_cmd − q| / τ
-        gap = np.abs(cmd.q_cmd[arm_q] - q[arm_q])
-        speed = gap / tau if tau > 0 else np.abs(q_next[arm_q] - q[arm_q]) / dt
-        max_speed = max(max_speed, float(speed.max()))
-        ratio = float(np.max(speed / vmax))
-        max_ratio = max(max_ratio, ratio)
-        if ratio > 1.0 + 1e-6 or not robot.within_limits(q_next):
-            violations += 1
-        if scene is not None:
-            d = scene.distances(q_next, T_bo, pairs=("airframe", "support"), max_distance=config.clearance_range)
-            clear = min(d.minimum, config.clearance_range)
-            min_clear = min(min_clear, clear)
-            inside = d.distance < 0
-            intrusions += int(np.any(inside & (np.asarray(d.group) == "airframe")))
-            support_hits += int(np.any(inside & (np.asarray(d.group) == "support")))
-        if config.record:
-            rec["time"].append(t)
-            rec["q"].append(q.copy())
-            rec["q_cmd"].append(cmd.q_cmd.copy())
-            rec["q_next"].append(q_next.copy())
-            rec["T_world_body"].append(T_wb)
-            rec["T_world_object"].append(T_wo)
-            rec["T_body_object_estimate"].append(np.full((4, 4), np.nan) if estimate is None else estimate)
-            rec["phase"].append(cmd.phase.value)
-            rec["grasp_key"].append(_key_text(cmd.key))
-            rec["closure"].append(closure.copy())
-        q_closed = q
-        q = q_next
-
+        estimate = feed.step(batch, t, dt, T_wb)
+        stop, home = signals.step(t, estimate, q, checks.current(target))
+        checks.step(t, estimate.T_body_object, q, T_wb, state.phase)
+        cmd, state = servo_tick(robot, state, checks.current(target), estimate, config.servo, t=t, q=q, closure=closure,
+                                mission=mission, monitor=monitor, scenes=(scene, grasp_scene), home=home, stop=stop)  # fmt: skip
+        arms = target.arms if state.target is None else state.target.arms
+        q_next, closure, open_aperture = world_step(robot, lag, q, cmd, arms, closure, open_aperture, dt)
+        metrics.add(q, cmd.q_cmd, q_next, dt, T_bo, scene)
+        if trace is not None:
+            trace.add(t, q, cmd, q_next, T_wb, T_wo, estimate.T_body_object, closure)
         if stop and config.stop_at is not None:
-            reason = "stopped"
+            outcome = Outcome(reason="stopped")
         if cmd.phase is Phase.HOLD and state.target is not None:
             # the grippers finished closing at this tick's start: judge the grasp there, the
             # joints and the true object pose of the same instant (the joints at the tick's end
             # against the pose at its start were one tick apart: 4-7 mm at the 0.13-0.22 m/s
-            # relative speed of a 2 cm / 1 Hz hover), then the object is held
-            success, contact_err = grasp_success(
-                robot, db, state.target, q_closed, T_bo, open_aperture, config.contact_tolerance
-            )
-            reason = "grasped" if success else "missed"
-            t_grasp = t
+            # relative speed of a 2 cm / 1 Hz hover)
+            outcome = judge_grasp(robot, db, state.target, q, T_bo, open_aperture, t, config.contact_tolerance)
             mission.emit("grasped", t)
-            held = T_bo
             break
+        q = q_next
+    return _episode_result(episode, config, outcome, state, feed, signals, metrics, trace)
 
-    events = tuple(monitor.events) if monitor is not None else ()
+
+def _episode_result(
+    episode: Episode, config: SimConfig, outcome: Outcome, state: ServoState, feed: EstimateFeed,
+    signals: MissionSignals, metrics: TickMetrics, trace: EpisodeTrace | None,
+) -> EpisodeResult:  # fmt: skip
+    """The :class:`EpisodeResult` of an episode that ended with ``outcome`` in ``state``."""
+    events = tuple(episode.monitor.events) if episode.monitor is not None else ()
+    t_near = signals.t_near
     summary = getattr(episode.estimates, "summary", None)
     perception = summary(float(t_near) if np.isfinite(t_near) else None) if callable(summary) else None
-    trace: dict[str, Any] | None = None
-    if config.record:
-        trace = {k: np.asarray(v) for k, v in rec.items()}
-        trace["events"] = events
+    m = metrics
     return EpisodeResult(
-        seed=episode.seed, success=success, time_to_grasp=t_grasp, switches=len(events),
-        min_clearance=float(min_clear) if np.isfinite(min_clear) else config.clearance_range,
-        max_joint_speed=max_speed, max_speed_ratio=max_ratio, limit_violations=violations,
-        intrusions=intrusions, support_intrusions=support_hits, contact_error=contact_err, reason=reason,
-        estimates=n_estimates, events=events,
-        final_key=state.key, trace=trace, t_near=float(t_near), perception=perception,
+        seed=episode.seed, success=outcome.success, time_to_grasp=outcome.time_to_grasp, switches=len(events),
+        min_clearance=float(m.min_clearance) if np.isfinite(m.min_clearance) else config.clearance_range,
+        max_joint_speed=m.max_speed, max_speed_ratio=m.max_ratio, limit_violations=m.violations,
+        intrusions=m.intrusions, support_intrusions=m.support_hits, contact_error=outcome.contact_error,
+        reason=outcome.reason, estimates=feed.count, events=events, final_key=state.key,
+        trace=trace.arrays(events) if trace is not None else None, t_near=float(t_near), perception=perception,
     )  # fmt: skip
 
 
