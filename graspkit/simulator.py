@@ -579,9 +579,10 @@ def world_step(
     """The world between a tick and the next: the arms follow ``cmd.q_cmd`` through ``lag``, the
     grippers close at their own pace.
 
-    Until they are told to close, each arm's fingers open to the commanded aperture; while closing,
-    a gripper of closure ``c`` (0 open, 1 closed) sits at ``(1 − c)`` times the aperture it opened
-    to plus ``c`` times the commanded (closed) one.
+    Until the grippers are told to close (phase ``close``), each arm's fingers open to the
+    commanded aperture. While any gripper closes, every arm's fingers sit at ``(1 − c)`` times the
+    aperture they opened to plus ``c`` times the commanded one, ``c`` its closure (0 open, 1
+    closed); otherwise they follow the lag like the arm joints.
 
     Returns:
         ``(q_next, closure, open_aperture)``: the joints at the next tick, each gripper's closure
