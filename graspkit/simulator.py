@@ -6,6 +6,11 @@ with the paper's signals, the fallback monitor re-checks the grasp, :func:`~gras
 commands the arms, and the arms follow with a first-order lag while the grippers take their
 closing time. Success is judged against the *true* object pose (:func:`grasp_success`).
 
+Each step of a tick is its own piece, so the loop reads on one screen: :class:`EstimateFeed` (the
+estimates through the pose filter and the odometry), :class:`MissionSignals`,
+:class:`FallbackChecks`, :func:`servo_tick`, :func:`world_step` (the lag and the grippers
+closing), :class:`TickMetrics`, :class:`EpisodeTrace` and :func:`judge_grasp`.
+
 Layering: the world models (``graspkit.scenario``), the mission machines (``graspkit.mission``) and
 the fallback monitor (``graspkit.fallback``) sit in this module's own layer, so they are passed in
 through an :class:`Episode` (duck-typed: the attributes used are listed there) and never
@@ -889,14 +894,24 @@ def plot_joints(path: str | Path, robot: Robot, result: EpisodeResult, *, title:
 __all__ = [
     "Episode",
     "EpisodeResult",
+    "EpisodeTrace",
+    "EstimateFeed",
+    "FallbackChecks",
+    "MissionSignals",
+    "Outcome",
     "PerceptionEstimates",
     "PoseFilter",
     "SimConfig",
     "SimulationResult",
+    "TickEstimate",
+    "TickMetrics",
     "TraceEstimates",
     "grasp_success",
+    "judge_grasp",
     "planned_contacts_tcp",
     "plot_joints",
     "run_episode",
     "save_record",
+    "servo_tick",
+    "world_step",
 ]
