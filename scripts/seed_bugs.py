@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: the test files that cover each module (what a change of that module must pass)
 COVERING = {
-    "graspkit/planner.py": ["tests/test_planner.py", "tests/test_planner_contract.py", "tests/test_plan_cli.py"],
+    "graspkit/planner.py": ["tests/test_planner.py", "tests/test_planner_contract.py", "tests/test_plan_cli.py",
+                            "tests/test_moving_support.py"],
     "graspkit/servo.py": ["tests/test_servo.py", "tests/test_servo_contract.py"],
     "graspkit/fallback.py": ["tests/test_fallback.py", "tests/test_fallback_contract.py"],
     "graspkit/simulator.py": ["tests/test_simulator.py", "tests/test_simulator_contract.py", "tests/test_simulator_steps.py"],
@@ -40,6 +41,7 @@ COVERING = {
     "graspkit/contacts.py": ["tests/test_contacts.py"],
     "graspkit/database/cache.py": ["tests/test_database.py"],
     "graspkit/collision.py": ["tests/test_collision.py"],
+    "graspkit/transforms.py": ["tests/test_transforms.py", "tests/test_moving_support.py", "tests/test_servo_contract.py"],
 }
 
 
@@ -58,7 +60,7 @@ class Bug:
 P, S, F, M = "graspkit/planner.py", "graspkit/servo.py", "graspkit/fallback.py", "graspkit/simulator.py"
 BUGS = [
     # planner
-    Bug("P1", P, "- config.weight_task * task / task_ref", "+ config.weight_task * task / task_ref",
+    Bug("P1", P, "+ config.weight_task * task / task_ref)", "- config.weight_task * task / task_ref)",
         "task-metric term of the cost with its sign flipped"),
     Bug("P2", P, "bad = np.flatnonzero(hit[:n] | hit[n:])", "bad = np.flatnonzero(hit[n:])",
         "approach-pose collisions ignored"),
@@ -69,7 +71,7 @@ BUGS = [
     Bug("P5", P, "axis=1) <= reach", "axis=1) <= 0.95 * reach", "reach prefilter 5 % short"),
     Bug("P6", P, "+ config.weight_closeness * travel", "- config.weight_closeness * travel",
         "closeness term of the cost with its sign flipped"),
-    Bug("P7", P, "-config.weight_epsilon * eps / eps_ref", "-config.weight_epsilon * eps / task_ref",
+    Bug("P7", P, "config.weight_epsilon * eps / eps_ref +", "config.weight_epsilon * eps / task_ref +",
         "ε normalised by the task scale"),
     Bug("P8", P, "distinct = separation >= config.min_contact_separation", "distinct = separation >= 0.0",
         "minimum contact separation of the two arms ignored"),
@@ -167,18 +169,18 @@ BUGS = [
         "candidates checked least stable first"),
     Bug("H5", S, "open_ap = np.asarray(target.width) + config.open_margin",
         "open_ap = np.asarray(target.width) - config.open_margin", "fingers open narrower than the object"),
-    Bug("H6", S, "out[:3, 3] = T[:3, 3] + v * horizon", "out[:3, 3] = T[:3, 3] - v * horizon",
+    Bug("H6", "graspkit/transforms.py", "out[:3, 3] = out[:3, 3] + v", "out[:3, 3] = out[:3, 3] - v",
         "feed-forward predicts the target backwards"),
     Bug("H7", S, "np.clip(robot.home[qi] - q_ref[qi], -budget, budget)",
         "np.clip(robot.home[qi] - q_ref[qi], -2 * budget, 2 * budget)", "homing at twice the joint budget"),
     Bug("H8", F, 'return f"unreachable: {\', \'.join(gone)}" if gone else "pair_infeasible"',
         'return "pair_infeasible"', "switch reason never names the arm"),
     Bug("H9", F, "if self._frozen:", "if False:", "a frozen monitor still checks", nth=1),
-    Bug("H10", M, "            t_grasp = t", "            t_grasp = t - dt", "time to grasp one tick early"),
-    Bug("H11", M, 'reason = "grasped" if success else "missed"', 'reason = "grasped"',
-        "a missed grasp reported as grasped"),
-    Bug("H12", M, "n_ticks = int(np.floor(config.duration / dt + 1e-9)) + 1",
-        "n_ticks = int(np.floor(config.duration / dt + 1e-9)) // 2", "episodes end at half their duration"),
+    Bug("H10", M, "time_to_grasp=t, contact_error=error", "time_to_grasp=t - 1.0 / 30.0, contact_error=error",
+        "time to grasp one tick early"),
+    Bug("H11", M, 'reason="grasped" if success else "missed"', 'reason="grasped"', "a missed grasp reported as grasped"),
+    Bug("H12", M, "range(int(np.floor(config.duration / dt + 1e-9)) + 1)", "range(int(np.floor(config.duration / dt + 1e-9)) // 2)",
+        "episodes end at half their duration"),
 ]  # fmt: skip
 
 
