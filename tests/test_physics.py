@@ -261,6 +261,53 @@ def test_fingers_closing_on_air_leave_the_object_on_its_support(tmp_path: Path) 
     assert world.contacts().support == pytest.approx(0.1 * G, rel=0.05)
 
 
+def test_the_contact_readout_matches_mujocos_per_contact_forces_summed_by_name() -> None:
+    """``contacts()`` against a brute-force sum of ``mj_contactForce`` over contacts classified by
+    their geoms' and bodies' names, at random arm poses with the body lowered onto the crawler."""
+    import mujoco
+
+    from graspkit.demo import ScenarioConfig, load_database, physics_world
+
+    robot = load_robot("aerial_dual_arm_4dof")
+    world = physics_world(robot, load_database("crawler"), ScenarioConfig(object_pose=(0.375, 0.025, -0.325, 0, 0, 6.02)))
+    m, d = world.model, world.data
+    pads = {f"link_{j}": (a, i) for a in robot.arm_names for i, j in enumerate(robot.arm(a).finger_joints)}
+    rng = np.random.default_rng(0)
+    seen: set[str] = set()
+    f6 = np.zeros(6)
+    for _ in range(60):
+        world.reset(robot.random_configuration(rng), T_world_body=make_transform(translation=[0, 0, rng.uniform(-0.3, 0.05)]))
+        want = {"support": 0.0, "robot_support": 0.0, "robot_object": 0.0}
+        finger: dict[tuple[str, int], float] = {}
+        largest = 0.0
+        for k in range(d.ncon):
+            mujoco.mj_contactForce(m, d, k, f6)
+            largest = max(largest, float(np.linalg.norm(f6[:3])))
+            names = sorted(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g).split("_")[0] for g in d.contact.geom[k])
+            if names == ["object", "support"]:
+                want["support"] += f6[0]
+            elif names == ["robot", "support"]:
+                want["robot_support"] += f6[0]
+            else:
+                assert names == ["object", "robot"]
+                robot_geom = next(g for g in d.contact.geom[k] if m.geom_contype[g] == 1)
+                body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[robot_geom])
+                if body in pads:
+                    finger[pads[body]] = finger.get(pads[body], 0.0) + f6[0]
+                else:
+                    want["robot_object"] += f6[0]
+        got = world.contacts()
+        for key, value in want.items():
+            assert getattr(got, key) == pytest.approx(value, rel=1e-9, abs=1e-9)
+            seen |= {key} if value > 0 else set()
+        assert got.finger.keys() == {k for k, v in finger.items() if v > 0}
+        for key, value in finger.items():
+            assert got.finger.get(key, 0.0) == pytest.approx(value, rel=1e-9, abs=1e-9)
+        seen |= {"finger"} if finger else set()
+        assert got.max_force == pytest.approx(largest, rel=1e-9, abs=1e-9)
+    assert seen == {"support", "robot_support", "robot_object", "finger"}  # every bin was exercised
+
+
 def test_only_the_world_module_imports_mujoco() -> None:
     import ast
 

@@ -360,9 +360,21 @@ class PhysicsWorld:
             for i, name in enumerate(robot.arm(arm).finger_joints):
                 self._finger_slot[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"link_{name}")] = len(self._finger_keys)
                 self._finger_keys.append((arm, i))
-        self._geom_kind = np.zeros(m.ngeom, dtype=np.int64)
-        for g in range(m.ngeom):
-            self._geom_kind[g] = int(m.geom_contype[g])
+        self._geom_kind = np.asarray(m.geom_contype, dtype=np.int64).copy()
+        # the contact readout sums normal forces into bins: 0 object–support, 1 robot–support,
+        # 2 robot–object other than a pad, 3 + slot a finger pad on the object. A geom's code is
+        # 0 support, 1 object, 2 robot, 3 + slot a pad; a contact's bin is ``_contact_bin[code1, code2]``
+        n_pads = len(self._finger_keys)
+        pad = self._finger_slot[np.asarray(m.geom_bodyid)]
+        code = np.where(self._geom_kind == _SUPPORT, 0, np.where(self._geom_kind == _OBJECT, 1, 2))
+        code = np.where((code == 2) & (pad >= 0), 3 + pad, code)
+        size = 3 + n_pads
+        table = np.zeros((size, size), dtype=np.int64)
+        for c in range(2, size):  # robot and pads: on the support, on the object
+            table[c, 0] = table[0, c] = 1
+            table[c, 1] = table[1, c] = c
+        self._contact_code = code.astype(np.int64)
+        self._contact_bin = table
 
     # --- state ----------------------------------------------------------------------------------------
 
@@ -500,36 +512,31 @@ class PhysicsWorld:
         if n == 0:
             return Contacts(finger={}, support=0.0, robot_support=0.0, robot_object=0.0, max_force=0.0)
         c = d.contact
-        g1, g2 = np.asarray(c.geom1[:n]), np.asarray(c.geom2[:n])
-        adr = np.asarray(c.efc_address[:n])
+        geom = c.geom
         if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC:
-            # an elliptic contact's rows are its normal force then its tangential forces
-            f = np.asarray(d.efc_force)
+            # an elliptic contact's rows are its normal force then its tangential forces (every
+            # contact here has condim >= 3); a contact outside the constraint set has no rows
+            adr = c.efc_address
+            f = d.efc_force
             ok = adr >= 0
-            a = np.where(ok, adr, 0)
-            fn = np.where(ok, f[a], 0.0)
-            tangential = np.where(ok & (np.asarray(c.dim[:n]) >= 3), np.hypot(f[np.minimum(a + 1, len(f) - 1)],
-                                  f[np.minimum(a + 2, len(f) - 1)]), 0.0)  # fmt: skip
-            total = np.hypot(fn, tangential)
+            if ok.all():
+                fn, t1, t2 = f[adr], f[adr + 1], f[adr + 2]
+            else:
+                a = np.where(ok, adr, 0)
+                fn, t1, t2 = (np.where(ok, f[a + i], 0.0) for i in range(3))
+            total = np.sqrt(fn * fn + t1 * t1 + t2 * t2)
         else:
             f6 = np.zeros(6)
             fn, total = np.zeros(n), np.zeros(n)
             for i in range(n):
                 mujoco.mj_contactForce(m, d, i, f6)
                 fn[i], total[i] = abs(f6[0]), np.linalg.norm(f6[:3])
-        k1, k2 = self._geom_kind[g1], self._geom_kind[g2]
-        kinds = k1 | k2
-        support = float(fn[kinds == _OBJECT | _SUPPORT].sum())
-        robot_support = float(fn[kinds == _ROBOT | _SUPPORT].sum())
-        with_object = kinds == _ROBOT | _OBJECT
-        other = np.where(k1 == _OBJECT, m.geom_bodyid[g2], m.geom_bodyid[g1])
-        slot = self._finger_slot[other]
-        pads = with_object & (slot >= 0)
-        sums = np.bincount(slot[pads], weights=fn[pads], minlength=len(self._finger_keys))
-        finger = {key: float(sums[i]) for i, key in enumerate(self._finger_keys) if sums[i] > 0}
-        robot_object = float(fn[with_object & (slot < 0)].sum())
-        return Contacts(finger=finger, support=support, robot_support=robot_support,
-                        robot_object=robot_object, max_force=float(total.max()))  # fmt: skip
+        code = self._contact_code
+        bins = self._contact_bin[code[geom[:, 0]], code[geom[:, 1]]]
+        sums = np.bincount(bins, weights=fn, minlength=len(self._contact_bin)).tolist()
+        finger = {key: sums[3 + i] for i, key in enumerate(self._finger_keys) if sums[3 + i] > 0}
+        return Contacts(finger=finger, support=sums[0], robot_support=sums[1], robot_object=sums[2],
+                        max_force=float(total.max()))  # fmt: skip
 
 
 def quaternion_pose(quat_wxyz: Any, pos: Any) -> Transform:
