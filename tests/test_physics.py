@@ -308,6 +308,21 @@ def test_the_contact_readout_matches_mujocos_per_contact_forces_summed_by_name()
     assert seen == {"support", "robot_support", "robot_object", "finger"}  # every bin was exercised
 
 
+def test_stepping_along_targets_is_setting_each_target_then_stepping(tmp_path: Path) -> None:
+    uav = UavMotion(amplitude=0.02, frequency=1.0, attitude_amplitude=0.01, seed=2)
+    worlds = [_pinch(tmp_path, mass=0.2, grip=8.0, floating=True) for _ in range(2)]
+    h = worlds[0].model.opt.timestep
+    for tick in range(20):
+        targets = np.asarray(uav.T_world_body(h * np.arange(9 * tick + 1, 9 * tick + 10))) @ worlds[0].T_world_body0
+        worlds[0].step_along(targets)
+        for T in targets:
+            worlds[1].set_body_target(T)
+            worlds[1].step()
+    np.testing.assert_array_equal(worlds[0].data.qpos, worlds[1].data.qpos)
+    np.testing.assert_array_equal(worlds[0].data.mocap_quat, worlds[1].data.mocap_quat)
+    assert worlds[0].time == pytest.approx(180 * h, rel=1e-12)
+
+
 def test_only_the_world_module_imports_mujoco() -> None:
     import ast
 

@@ -505,10 +505,7 @@ def run_physics_episode(
         if world.floating:
             ts = t + h * np.arange(1, n_sub + 1)
             # the weld lags its target by weld_lead: aim where the trajectory will be then
-            targets = body_targets(ts + world.weld_lead, off_before, offset_at())
-            for i in range(n_sub):
-                world.set_body_target(targets[i])
-                world.step()
+            world.step_along(body_targets(ts + world.weld_lead, off_before, offset_at()))
         else:
             world.step(n_sub)
         k += 1

@@ -447,6 +447,29 @@ class PhysicsWorld:
         """Advance ``n`` physics steps."""
         mujoco.mj_step(self.model, self.data, nstep=int(n))
 
+    def step_along(self, T_world_targets: Any) -> None:
+        """One physics step per pose of ``T_world_targets`` ``(n, 4, 4)``, the UAV's mocap target
+        moved to that pose before its step (a fixed base: ``n`` plain steps).
+
+        The same steps as ``set_body_target`` then ``step()`` per pose, without their per-call
+        overhead (the episode's inner loop: 9 steps per servo tick).
+        """
+        T = np.asarray(T_world_targets, dtype=float)
+        m, d, k = self.model, self.data, self._mocap
+        if k < 0:
+            mujoco.mj_step(m, d, nstep=len(T))
+            return
+        pos = T[:, :3, 3]
+        R = np.ascontiguousarray(T[:, :3, :3]).reshape(len(T), 9)
+        quat = np.empty((len(T), 4))
+        for i in range(len(T)):
+            mujoco.mju_mat2Quat(quat[i], R[i])
+        mocap_pos, mocap_quat = d.mocap_pos, d.mocap_quat
+        for i in range(len(T)):
+            mocap_pos[k] = pos[i]
+            mocap_quat[k] = quat[i]
+            mujoco.mj_step(m, d)
+
     @property
     def time(self) -> float:
         """Simulated time [s]."""
