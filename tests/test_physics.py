@@ -323,6 +323,28 @@ def test_stepping_along_targets_is_setting_each_target_then_stepping(tmp_path: P
     assert worlds[0].time == pytest.approx(180 * h, rel=1e-12)
 
 
+def test_poses_read_after_stepping_belong_to_the_joints_read_with_them() -> None:
+    """After ``step``/``step_along`` the TCP site, the body and Pinocchio's FK of ``q()`` agree,
+    while the arms swing at several rad/s (MuJoCo's own poses would lag one step behind)."""
+    robot = load_robot("aerial_dual_arm_4dof")
+    world = PhysicsWorld(robot, None, T_world_body=make_transform(translation=[0.0, 0.0, 1.0]))
+    rng = np.random.default_rng(5)
+    for k in range(6):
+        world.set_arm_command(robot.random_configuration(rng))
+        T = world.T_world_body()
+        T[:3, 3] += [0.01, 0.0, 0.01]
+        if k % 2:
+            world.step_along(np.repeat(T[None], 9, axis=0))
+        else:
+            world.set_body_target(T)
+            world.step(9)
+        assert np.abs(world.dq()).max() > 1.0  # the arms are moving
+        for arm in robot.arm_names:
+            tcp = robot.arm(arm).tcp_frame
+            np.testing.assert_allclose(world.frame_pose(tcp), world.T_world_body() @ robot.frame_pose(tcp, world.q()),
+                                       atol=1e-9)  # fmt: skip
+
+
 def test_only_the_world_module_imports_mujoco() -> None:
     import ast
 

@@ -216,10 +216,6 @@ def _twist(T0: Transform, T1: Transform, dt: float) -> FloatArray:
     return np.concatenate([(T1[:3, 3] - T0[:3, 3]) / dt, w])
 
 
-def _rotation_deg(R: FloatArray) -> float:
-    return float(np.degrees(np.linalg.norm(log_so3(R))))
-
-
 def _at(odometry: list[tuple[float, Transform]], stamp: float) -> Transform:
     """The recorded body pose of the tick nearest ``stamp`` (estimates are captured on ticks)."""
     times = np.array([t for t, _ in odometry])
@@ -325,7 +321,8 @@ def run_physics_episode(
     stage_t = 0.0
     q_hold: FloatArray | None = None
     q_lift: FloatArray | None = None
-    T_tcp_object0: list[Transform] = []
+    tcp_frames: list[str] = []
+    T_object0_tcp: FloatArray | None = None  # (arms, 4, 4): the TCPs in the object frame when the hold began
     slip = slip_deg = np.nan
     rec: dict[str, list[Any]] = {k: [] for k in ("time", "q", "q_cmd", "T_world_body", "T_world_object",
                                                  "T_body_object_estimate", "phase", "grasp_key", "closure",
@@ -452,7 +449,8 @@ def run_physics_episode(
         elif stage == "lift" and t - stage_t >= config.lift_time - 1e-9:
             stage, stage_t = "hold", t
             hold_end = t + config.hold_seconds
-            T_tcp_object0 = [invert(T_wb @ robot.tcp_pose(a, q)) @ T_wo for a in arms]
+            tcp_frames = [robot.arm(a).tcp_frame for a in arms]
+            T_object0_tcp = invert(T_wo) @ world.frame_poses(tcp_frames)
             slip = slip_deg = 0.0
         if stage in ("settle", "lift", "hold"):
             phase_name = stage
@@ -460,11 +458,11 @@ def run_physics_episode(
                 s = float(_lift_profile(np.array((t - stage_t + dt) / config.lift_time)))
                 cmd_q = q_hold + s * (q_lift - q_hold)
             world.set_arm_command(cmd_q)
-        if stage == "hold":
-            for j, a in enumerate(arms):
-                T_rel = invert(T_tcp_object0[j]) @ invert(T_wb @ robot.tcp_pose(a, q)) @ T_wo
-                slip = max(slip, float(np.linalg.norm(T_rel[:3, 3])))
-                slip_deg = max(slip_deg, _rotation_deg(T_rel[:3, :3]))
+        if stage == "hold" and T_object0_tcp is not None:
+            # the object's move relative to each gripper since the hold began
+            T_rel = T_object0_tcp @ invert(world.frame_poses(tcp_frames)) @ T_wo
+            slip = max(slip, float(np.linalg.norm(T_rel[:, :3, 3], axis=-1).max()))
+            slip_deg = max(slip_deg, float(np.degrees(np.linalg.norm(log_so3(T_rel[:, :3, :3]), axis=-1)).max()))
             if t >= hold_end - 1e-9:
                 stage = "done"
 
@@ -511,7 +509,7 @@ def run_physics_episode(
         k += 1
 
     held, lifted, reason = _judge(world, robot, arms, contacts, config, stage_reached=np.isfinite(t_grasp),
-                                  slip=slip, slip_deg=slip_deg, hold_started=bool(T_tcp_object0),
+                                  slip=slip, slip_deg=slip_deg, hold_started=T_object0_tcp is not None,
                                   up_world=up_world)  # fmt: skip
     if held and intrusions:
         reason = "intrusion"

@@ -36,6 +36,7 @@ finger of :mod:`graspkit.quality`. Solver settings are :class:`PhysicsConfig`'s 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import mujoco
@@ -333,6 +334,7 @@ class PhysicsWorld:
 
     def _index(self) -> None:
         m, robot = self.model, self.robot
+        self._sites: dict[str, int] = {}
         self._qadr = np.empty(robot.nq, dtype=np.int64)
         self._dadr = np.empty(robot.nq, dtype=np.int64)
         for name in robot.joint_names:
@@ -444,8 +446,15 @@ class PhysicsWorld:
         self.model.opt.timestep = float(timestep)
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps."""
+        """Advance ``n`` physics steps; the poses read afterwards are those of the new state."""
         mujoco.mj_step(self.model, self.data, nstep=int(n))
+        self._kinematics()
+
+    def _kinematics(self) -> None:
+        # mj_step computes the poses (xpos, sites) of the state it starts from, then integrates:
+        # without this the body, object and TCP poses would lag the joints by one physics step
+        # (3.7 ms: up to 0.5 mm of the oscillating body, a few mm of a moving arm)
+        mujoco.mj_kinematics(self.model, self.data)
 
     def step_along(self, T_world_targets: Any) -> None:
         """One physics step per pose of ``T_world_targets`` ``(n, 4, 4)``, the UAV's mocap target
@@ -457,7 +466,7 @@ class PhysicsWorld:
         T = np.asarray(T_world_targets, dtype=float)
         m, d, k = self.model, self.data, self._mocap
         if k < 0:
-            mujoco.mj_step(m, d, nstep=len(T))
+            self.step(len(T))
             return
         pos = T[:, :3, 3]
         R = np.ascontiguousarray(T[:, :3, :3]).reshape(len(T), 9)
@@ -469,6 +478,7 @@ class PhysicsWorld:
             mocap_pos[k] = pos[i]
             mocap_quat[k] = quat[i]
             mujoco.mj_step(m, d)
+        self._kinematics()
 
     @property
     def time(self) -> float:
@@ -485,11 +495,21 @@ class PhysicsWorld:
 
     def frame_pose(self, name: str) -> Transform:
         """World pose of an arm's TCP or base frame (a site of the model)."""
-        sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, f"frame_{name}")
-        if sid < 0:
-            raise ConfigError("frame", f"{name!r} is not an arm TCP or base frame of {self.robot.name}")
+        return self.frame_poses((name,))[0]
+
+    def frame_poses(self, names: Sequence[str]) -> Transform:
+        """World poses ``(n, 4, 4)`` of arms' TCP or base frames (sites of the model)."""
+        sids = []
+        for name in names:
+            sid = self._sites.get(name)
+            if sid is None:
+                sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, f"frame_{name}")
+                if sid < 0:
+                    raise ConfigError("frame", f"{name!r} is not an arm TCP or base frame of {self.robot.name}")
+                self._sites[name] = sid
+            sids.append(sid)
         d = self.data
-        return make_transform(np.asarray(d.site_xmat[sid]).reshape(3, 3), np.asarray(d.site_xpos[sid]))
+        return make_transform(d.site_xmat[sids].reshape(-1, 3, 3), d.site_xpos[sids])
 
     def body_pose(self, joint: str) -> Transform:
         """World pose of the body moved by the Pinocchio joint ``joint`` (its joint frame)."""
