@@ -25,7 +25,10 @@ PAD = (0.03, 0.01, 0.03)  # pad box (x, y thickness, z) [m]
 
 
 def _rig(tmp_path: Path, sides: tuple[str, ...] = ("left",), grip_effort: float = 10.0) -> Path:
-    """A root body with one gripper per side; fingers close along the TCP's y axis (body -x)."""
+    """A root body with one gripper per side; fingers close along the TCP's y axis (body -x).
+
+    The hand's yaw servo is the bundled arms' base yaw (1.5 N m, kp 30 N m/rad).
+    """
     links = ["<link name='body'><inertial><mass value='1.0'/><inertia ixx='0.01' iyy='0.01' izz='0.01' "
              "ixy='0' ixz='0' iyz='0'/></inertial></link>"]
     joints = []
@@ -37,7 +40,7 @@ def _rig(tmp_path: Path, sides: tuple[str, ...] = ("left",), grip_effort: float 
         joints += [f"<joint name='{s}_mount_joint' type='fixed'><parent link='body'/><child link='{s}_mount'/>"
                    f"<origin xyz='0 {y} 0' rpy='0 0 1.5707963267949'/></joint>",
                    f"<joint name='{s}_yaw' type='revolute'><parent link='{s}_mount'/><child link='{s}_hand'/>"
-                   "<axis xyz='0 0 1'/><limit lower='-1' upper='1' effort='5' velocity='1'/></joint>",
+                   "<axis xyz='0 0 1'/><limit lower='-1' upper='1' effort='1.5' velocity='1'/></joint>",
                    f"<joint name='{s}_tcp_joint' type='fixed'><parent link='{s}_hand'/><child link='{s}_tcp'/>"
                    "<origin xyz='0 0 -0.05'/></joint>"]
         for f, sign in (("a", -1), ("b", 1)):
@@ -96,6 +99,16 @@ def _settle(world: PhysicsWorld) -> None:
     world.model.opt.gravity[:] = 0.0
     world.step(int(round(0.3 / world.model.opt.timestep)))
     world.model.opt.gravity[:] = g
+
+
+TICK = 1.0 / 30.0  # the servo tick of the episodes [s]
+
+
+def _hold_step(world: PhysicsWorld) -> None:
+    """Switch to the physics step the episodes hold with (the rig's grip saturates: 4 per tick)."""
+    n = world.hold_substeps(TICK)
+    assert n == 4
+    world.set_timestep(TICK / n)
 
 
 def _drop(world: PhysicsWorld, seconds: float) -> float:
@@ -175,9 +188,12 @@ def test_bad_settings_name_the_field() -> None:
 # --- physical sanity ---------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("hold_step", [False, True])
 @pytest.mark.parametrize(("ratio", "holds"), [(1.25, True), (0.8, False)])
-def test_critical_friction_two_pads_hold_above_and_slip_below_m_g(tmp_path: Path, ratio: float, holds: bool) -> None:
-    """Two pads pressing with F hold a box of weight m g by friction iff 2 μ F >= m g."""
+def test_critical_friction_two_pads_hold_above_and_slip_below_m_g(tmp_path: Path, ratio: float, holds: bool,
+                                                                  hold_step: bool) -> None:  # fmt: skip
+    """Two pads pressing with F hold a box of weight m g by friction iff 2 μ F >= m g (at the
+    configured step and at the coarser one of the episodes' hold)."""
     mu, grip = 0.5, 6.0
     mass = 2 * mu * grip / (ratio * G)
     world = _pinch(tmp_path, mass=mass, grip=grip, mu=mu)
@@ -186,6 +202,8 @@ def test_critical_friction_two_pads_hold_above_and_slip_below_m_g(tmp_path: Path
     # each pad presses with the bound
     assert contacts.finger[("left", 0)] == pytest.approx(grip, rel=0.05)
     assert contacts.finger[("left", 1)] == pytest.approx(grip, rel=0.05)
+    if hold_step:
+        _hold_step(world)
     moved = _drop(world, 0.5)
     if holds:
         assert moved < 1e-3
@@ -194,18 +212,24 @@ def test_critical_friction_two_pads_hold_above_and_slip_below_m_g(tmp_path: Path
         assert moved > 0.01
 
 
-def test_a_well_held_box_creeps_less_than_a_millimetre_over_the_hold(tmp_path: Path) -> None:
+@pytest.mark.parametrize("hold_step", [False, True])
+def test_a_well_held_box_creeps_less_than_a_millimetre_over_the_hold(tmp_path: Path, hold_step: bool) -> None:
     """Friction 4x the weight: MuJoCo's soft friction must not let the box creep out over 3 s."""
     world = _pinch(tmp_path, mass=0.2, grip=8.0, mu=0.5)
     _settle(world)
+    if hold_step:
+        _hold_step(world)
     assert _drop(world, 3.0) < 1e-3
 
 
-def test_a_centred_dual_box_grasp_survives_2cm_1hz_oscillation(tmp_path: Path) -> None:
+@pytest.mark.parametrize("hold_step", [False, True])
+def test_a_centred_dual_box_grasp_survives_2cm_1hz_oscillation(tmp_path: Path, hold_step: bool) -> None:
     world = _pinch(tmp_path, mass=0.3, grip=10.0, sides=("left", "right"), size=(0.04, 0.3, 0.04), floating=True)
     uav = UavMotion(T_world_hover=world.T_world_body0, amplitude=0.02, frequency=1.0, attitude_amplitude=0.01, seed=4)
-    h = world.model.opt.timestep
     _settle(world)
+    if hold_step:
+        _hold_step(world)
+    h = world.model.opt.timestep
     t0 = world.time
     T_tcp_object0 = [invert(world.frame_pose(f"{s}_tcp")) @ world.T_world_object() for s in ("left", "right")]
     hover = world.T_world_body0
@@ -219,9 +243,9 @@ def test_a_centred_dual_box_grasp_survives_2cm_1hz_oscillation(tmp_path: Path) -
     worst = tracking = turn = 0.0
     offsets = []
     for k in range(int(round(2.5 / h))):
-        T_target = target(world.time - t0)
         world.set_body_target(target(world.time - t0 + world.weld_lead))
         world.step()
+        T_target = target(world.time - t0)  # where the body should be now
         if k % 10 == 0:
             for s, T0 in zip(("left", "right"), T_tcp_object0):
                 T = invert(world.frame_pose(f"{s}_tcp")) @ world.T_world_object()
@@ -236,6 +260,29 @@ def test_a_centred_dual_box_grasp_survives_2cm_1hz_oscillation(tmp_path: Path) -
     drift = np.linalg.norm(np.mean(offsets[-one_period:], axis=0) - np.mean(offsets[-2 * one_period:-one_period], axis=0))
     assert drift < 1e-3
     assert tracking < 2e-3  # the body followed its trajectory through the weld
+
+
+def test_the_hold_step_is_coarse_only_while_every_fast_loop_is_saturated(tmp_path: Path) -> None:
+    """``hold_substeps``: 4 steps per tick (8.3 ms) while the pads squeeze a box at their bound;
+    the fine 9 with ``hold_timestep=None``; an open gripper's loop (ω = sqrt(kp/m) = 151 rad/s on the
+    rig) must keep ω h <= 1: 6 steps (5.6 ms); the weld's lead follows MuJoCo's 2 h floor."""
+    world = _pinch(tmp_path, mass=0.2, grip=8.0, floating=True)
+    _settle(world)
+    assert world.hold_substeps(TICK) == 4
+    world.set_timestep(TICK / 4)
+    assert world.weld_lead == pytest.approx(2 * 2 * TICK / 4)  # τ = max(8 ms, 2 h) = 16.7 ms
+    world.set_timestep(TICK / 9)
+    assert world.weld_lead == pytest.approx(2 * 0.008)
+    fine = _pinch(tmp_path, mass=0.2, grip=8.0, config=PhysicsConfig(hold_timestep=None))
+    _settle(fine)
+    assert fine.hold_substeps(TICK) == 9
+    # the gripper opened: its loop is not saturated, ω = sqrt(3200 N/m / 0.14 kg)
+    world.set_gripper("left", 0.07)
+    world.step(int(round(0.3 / world.model.opt.timestep)))
+    omega = np.sqrt(2 * 8.0 / 0.005 / 0.14)
+    assert world.hold_substeps(TICK) == int(np.ceil(omega * TICK)) == 6
+    with pytest.raises(ConfigError, match="hold_timestep"):
+        PhysicsConfig(hold_timestep=0.001)
 
 
 def test_fingers_closing_on_air_leave_the_object_on_its_support(tmp_path: Path) -> None:

@@ -62,6 +62,11 @@ class PhysicsConfig:
 
     Attributes:
         timestep: physics step [s].
+        hold_timestep: largest physics step once the grippers hold the object (the lift and the
+            hold) [s], used only while every position loop is either saturated with a margin (a
+            gripper pressing at its bound) or stable at it (ωh <= 1) and the contacts stay
+            resolvable (time constant >= 2 steps): :meth:`PhysicsWorld.hold_substeps`; None:
+            ``timestep`` throughout.
         cone: friction cone, ``elliptic`` (the quality model's circular cone) or ``pyramidal``.
         impratio: friction-to-normal impedance ratio (higher: stiffer friction, less creep).
         noslip_iterations: iterations of MuJoCo's no-slip post-pass (0: off).
@@ -76,6 +81,7 @@ class PhysicsConfig:
     """
 
     timestep: float = 0.004
+    hold_timestep: float | None = 0.0085
     cone: str = "elliptic"
     impratio: float = 10.0
     noslip_iterations: int = 3
@@ -97,6 +103,9 @@ class PhysicsConfig:
         if self.weld_timeconst < 2 * self.timestep:
             raise ConfigError("PhysicsConfig.weld_timeconst", f"must be >= 2 timesteps ({2 * self.timestep} s) "
                               f"for a stable weld, got {self.weld_timeconst}")  # fmt: skip
+        if self.hold_timestep is not None and not (np.isfinite(self.hold_timestep) and self.hold_timestep >= self.timestep):
+            raise ConfigError("PhysicsConfig.hold_timestep", f"must be >= timestep ({self.timestep} s) or None, "
+                              f"got {self.hold_timestep}")  # fmt: skip
         for name in ("noslip_iterations", "iterations"):
             if int(getattr(self, name)) < 0:
                 raise ConfigError(f"PhysicsConfig.{name}", f"must be >= 0, got {getattr(self, name)}")

@@ -498,6 +498,12 @@ def run_physics_episode(
             break
 
         # --- the world between this tick and the next ---------------------------------------------
+        if stage in ("lift", "hold"):
+            # the grip is built: coarser physics steps while every loop stays saturated or stable
+            n_hold = world.hold_substeps(dt)
+            if n_hold != n_sub:
+                n_sub, h = n_hold, dt / n_hold
+                world.set_timestep(h)
         if stage in ("servo", "settle", "lift"):
             world.set_arm_command(cmd_q)
         if world.floating:

@@ -53,6 +53,9 @@ from graspkit.typed import FloatArray, Transform
 _ROBOT, _OBJECT, _SUPPORT = 1, 2, 4
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 _UAV_TARGET = "uav_target"
+#: a position loop counts as saturated when its proportional force exceeds its bound this many
+#: times: to switch to the hold's coarse step, and to stay on it (``hold_substeps``)
+_HOLD_ENTER, _HOLD_STAY = 1.2, 1.0
 _OBJECT_BODY = "object"
 
 
@@ -351,6 +354,25 @@ class PhysicsWorld:
         self._grip_act = {a: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"gripper_{a}") for a in robot.arm_names}
         # an actuator's control input (the position reference) sits at its ctrladr
         self._arm_act_a = np.asarray(m.actuator_ctrladr[self._arm_act], dtype=np.int64)
+        # the position loops (for hold_substeps): actuator, joint qpos address, kp, force bound and
+        # the inertia its gain was built for (a gripper: its coupled fingers and drives)
+        loops: list[tuple[int, int, float, float, float]] = []
+        for a in range(m.nu):
+            jnt = int(m.actuator_trnid[a, 0])
+            kp = -float(m.actuator_biasprm[a, 1])  # a PID actuator's bias is -kp q - kv qdot
+            dofs = [int(m.jnt_dofadr[jnt])]
+            for arm, g in self._grip_act.items():
+                if g == a:
+                    dofs = [int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f)])
+                            for f in robot.arm(arm).finger_joints]  # fmt: skip
+            loops.append((a, int(m.jnt_qposadr[jnt]), kp, float(m.actuator_forcerange[a, 1]),
+                          float(np.sum(m.dof_M0[dofs]))))  # fmt: skip
+        self._pos_act = np.array([x[0] for x in loops], dtype=np.int64)
+        self._pos_qadr = np.array([x[1] for x in loops], dtype=np.int64)
+        self._pos_kp = np.array([x[2] for x in loops], dtype=float)
+        self._pos_force = np.array([x[3] for x in loops], dtype=float)
+        self._pos_inertia = np.array([x[4] for x in loops], dtype=float)
+        self._contact_timeconst = float(np.min(m.geom_solref[:, 0])) if m.ngeom else np.inf
         self._arm_q_a = np.asarray(self._arm_q, dtype=np.int64)
         self.root_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot_root")
         self.object_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, _OBJECT_BODY)
@@ -430,7 +452,10 @@ class PhysicsWorld:
     def weld_lead(self) -> float:
         """How far the weld lags its target [s] (a critically damped constraint lags ``2 τ``):
         a caller that knows the trajectory sets the target this far ahead."""
-        return 2.0 * self.config.weld_timeconst if self.floating else 0.0
+        # MuJoCo stiffens no constraint beyond two steps (its refsafe): at a coarse hold step
+        # the weld's time constant is 2 h
+        tau = max(self.config.weld_timeconst, 2.0 * float(self.model.opt.timestep))
+        return 2.0 * tau if self.floating else 0.0
 
     def set_body_target(self, T_world_body: Transform) -> None:
         """Move the UAV's mocap target (floating robots; ignored for a fixed base)."""
@@ -440,10 +465,43 @@ class PhysicsWorld:
         self.data.mocap_quat[self._mocap] = _wxyz(T_world_body[:3, :3])
 
     def set_timestep(self, timestep: float) -> None:
-        """Change the physics step [s] (at most the configured one; the episode fits it to its tick)."""
-        if not (np.isfinite(timestep) and 0 < timestep <= self.config.timestep + 1e-12):
-            raise ConfigError("timestep", f"must be in (0, {self.config.timestep}] s, got {timestep}")
+        """Change the physics step [s]: at most the configured one (the episode fits it to its
+        tick), or at most ``hold_timestep`` (a step :meth:`hold_substeps` chose)."""
+        cap = max(self.config.timestep, self.config.hold_timestep or 0.0)
+        if not (np.isfinite(timestep) and 0 < timestep <= cap + 1e-12):
+            raise ConfigError("timestep", f"must be in (0, {cap}] s, got {timestep}")
         self.model.opt.timestep = float(timestep)
+
+    def hold_substeps(self, dt: float) -> int:
+        """Physics steps per control tick ``dt`` [s] for the state now, once the grippers hold.
+
+        The fewest steps, not coarser than ``hold_timestep`` nor finer than ``timestep``, such that
+        every position loop (arm servos, grippers) is either stable at the step, ``ω h <= 1`` with
+        ``ω = sqrt(kp / m)`` on its joint's inertia (the rule the gripper gain is built with), or
+        saturated: its proportional force above its force bound (by 20 % to switch to the coarse
+        step, at all to keep it), so the actuator applies its bound and its gain does not act (a
+        gripper squeezing the object); and every contact's time constant spans at least two steps.
+        A loop that leaves saturation (a finger slipping shut) brings the fine step back at the
+        next call. The weld and the end stops are then as stiff as MuJoCo allows at that step
+        (``2 h``; ``weld_lead`` follows).
+        """
+        cfg = self.config
+        fine = max(1, int(np.ceil(dt / cfg.timestep - 1e-9)))
+        if cfg.hold_timestep is None:
+            return fine
+        m, d = self.model, self.data
+        act = self._pos_act
+        error = d.act[m.actuator_actadr[act]] - d.qpos[self._pos_qadr]
+        fine_h = dt / fine
+        margin = _HOLD_STAY if m.opt.timestep > fine_h * (1 + 1e-9) else _HOLD_ENTER
+        saturated = self._pos_kp * np.abs(error) >= margin * self._pos_force
+        omega = np.sqrt(self._pos_kp / self._pos_inertia)[~saturated]
+        coarse = max(1, int(np.ceil(dt / cfg.hold_timestep - 1e-9)))
+        for n in range(coarse, fine):
+            h = dt / n
+            if np.all(omega * h <= 1.0) and self._contact_timeconst >= 2.0 * h:
+                return n
+        return fine
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps; the poses read afterwards are those of the new state."""
