@@ -52,6 +52,22 @@ def test_the_same_seed_gives_the_same_trace(setup) -> None:
     assert not np.array_equal(a.trace["q_cmd"], c.trace["q_cmd"])  # another seed, other estimates
 
 
+def test_the_airframe_clearance_is_the_minimum_over_the_servo_ticks(setup) -> None:
+    """The episode narrows the clearance query to its running minimum: the result must be the
+    brute-force minimum over every recorded servo tick of the full-range query."""
+    robot, _, scenes, _, _ = setup
+    config = PhysicsEpisodeConfig(sim=replace(PhysicsEpisodeConfig().sim, duration=1.0), record=True)
+    result = _run(setup, 5, config)
+    trace = result.trace
+    assert trace is not None and set(trace["phase"]) <= {"approach", "close_in", "close"}
+    limit = config.sim.clearance_range
+    clear = [min(scenes[0].distances(q, np.linalg.inv(T_wb) @ T_wo, pairs=("airframe",), max_distance=limit).minimum,
+                 limit) for q, T_wb, T_wo in zip(trace["q"], trace["T_world_body"], trace["T_world_object"])]  # fmt: skip
+    assert result.min_clearance == pytest.approx(min(clear), abs=1e-12)
+    assert result.intrusions == sum(c < 0 for c in clear)
+    assert min(clear) < limit  # the arms came within the range: the narrowing was exercised
+
+
 def test_a_grasp_above_the_planned_contacts_is_judged_dropped(setup) -> None:
     """The planned grasp raised 5 cm (its z is up; the 4-DoF arms reach no higher): the pads
     close on air, the UAV climbs, the object stays down."""
