@@ -183,6 +183,13 @@ def test_bad_settings_name_the_field() -> None:
         PhysicsConfig(timestep=0.01, weld_timeconst=0.01)
     with pytest.raises(ConfigError, match="grip_force"):
         PhysicsConfig(grip_force=-1.0)
+    with pytest.raises(ConfigError, match="hold_timestep"):
+        PhysicsConfig(hold_timestep=float("nan"))
+    world = PhysicsWorld(load_robot("aerial_dual_arm_4dof"), None)
+    with pytest.raises(ConfigError, match="'wrist' is not an arm TCP or base frame"):
+        world.frame_poses(["left_tcp", "wrist"])
+    with pytest.raises(ConfigError, match="timestep"):
+        world.set_timestep(0.0086)  # coarser than hold_timestep
 
 
 # --- physical sanity ---------------------------------------------------------------------------------
