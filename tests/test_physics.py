@@ -25,7 +25,10 @@ PAD = (0.03, 0.01, 0.03)  # pad box (x, y thickness, z) [m]
 
 
 def _rig(tmp_path: Path, sides: tuple[str, ...] = ("left",), grip_effort: float = 10.0) -> Path:
-    """A root body with one gripper per side; fingers close along the TCP's y axis (body -x)."""
+    """A root body with one gripper per side; fingers close along the TCP's y axis (body -x).
+
+    The hand's yaw servo is the bundled arms' base yaw (1.5 N m, kp 30 N m/rad).
+    """
     links = ["<link name='body'><inertial><mass value='1.0'/><inertia ixx='0.01' iyy='0.01' izz='0.01' "
              "ixy='0' ixz='0' iyz='0'/></inertial></link>"]
     joints = []
@@ -37,7 +40,7 @@ def _rig(tmp_path: Path, sides: tuple[str, ...] = ("left",), grip_effort: float 
         joints += [f"<joint name='{s}_mount_joint' type='fixed'><parent link='body'/><child link='{s}_mount'/>"
                    f"<origin xyz='0 {y} 0' rpy='0 0 1.5707963267949'/></joint>",
                    f"<joint name='{s}_yaw' type='revolute'><parent link='{s}_mount'/><child link='{s}_hand'/>"
-                   "<axis xyz='0 0 1'/><limit lower='-1' upper='1' effort='5' velocity='1'/></joint>",
+                   "<axis xyz='0 0 1'/><limit lower='-1' upper='1' effort='1.5' velocity='1'/></joint>",
                    f"<joint name='{s}_tcp_joint' type='fixed'><parent link='{s}_hand'/><child link='{s}_tcp'/>"
                    "<origin xyz='0 0 -0.05'/></joint>"]
         for f, sign in (("a", -1), ("b", 1)):
@@ -96,6 +99,16 @@ def _settle(world: PhysicsWorld) -> None:
     world.model.opt.gravity[:] = 0.0
     world.step(int(round(0.3 / world.model.opt.timestep)))
     world.model.opt.gravity[:] = g
+
+
+TICK = 1.0 / 30.0  # the servo tick of the episodes [s]
+
+
+def _hold_step(world: PhysicsWorld) -> None:
+    """Switch to the physics step the episodes hold with (the rig's grip saturates: 4 per tick)."""
+    n = world.hold_substeps(TICK)
+    assert n == 4
+    world.set_timestep(TICK / n)
 
 
 def _drop(world: PhysicsWorld, seconds: float) -> float:
@@ -170,14 +183,24 @@ def test_bad_settings_name_the_field() -> None:
         PhysicsConfig(timestep=0.01, weld_timeconst=0.01)
     with pytest.raises(ConfigError, match="grip_force"):
         PhysicsConfig(grip_force=-1.0)
+    with pytest.raises(ConfigError, match="hold_timestep"):
+        PhysicsConfig(hold_timestep=float("nan"))
+    world = PhysicsWorld(load_robot("aerial_dual_arm_4dof"), None)
+    with pytest.raises(ConfigError, match="'wrist' is not an arm TCP or base frame"):
+        world.frame_poses(["left_tcp", "wrist"])
+    with pytest.raises(ConfigError, match="timestep"):
+        world.set_timestep(0.0086)  # coarser than hold_timestep
 
 
 # --- physical sanity ---------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("hold_step", [False, True])
 @pytest.mark.parametrize(("ratio", "holds"), [(1.25, True), (0.8, False)])
-def test_critical_friction_two_pads_hold_above_and_slip_below_m_g(tmp_path: Path, ratio: float, holds: bool) -> None:
-    """Two pads pressing with F hold a box of weight m g by friction iff 2 μ F >= m g."""
+def test_critical_friction_two_pads_hold_above_and_slip_below_m_g(tmp_path: Path, ratio: float, holds: bool,
+                                                                  hold_step: bool) -> None:  # fmt: skip
+    """Two pads pressing with F hold a box of weight m g by friction iff 2 μ F >= m g (at the
+    configured step and at the coarser one of the episodes' hold)."""
     mu, grip = 0.5, 6.0
     mass = 2 * mu * grip / (ratio * G)
     world = _pinch(tmp_path, mass=mass, grip=grip, mu=mu)
@@ -186,6 +209,8 @@ def test_critical_friction_two_pads_hold_above_and_slip_below_m_g(tmp_path: Path
     # each pad presses with the bound
     assert contacts.finger[("left", 0)] == pytest.approx(grip, rel=0.05)
     assert contacts.finger[("left", 1)] == pytest.approx(grip, rel=0.05)
+    if hold_step:
+        _hold_step(world)
     moved = _drop(world, 0.5)
     if holds:
         assert moved < 1e-3
@@ -194,18 +219,24 @@ def test_critical_friction_two_pads_hold_above_and_slip_below_m_g(tmp_path: Path
         assert moved > 0.01
 
 
-def test_a_well_held_box_creeps_less_than_a_millimetre_over_the_hold(tmp_path: Path) -> None:
+@pytest.mark.parametrize("hold_step", [False, True])
+def test_a_well_held_box_creeps_less_than_a_millimetre_over_the_hold(tmp_path: Path, hold_step: bool) -> None:
     """Friction 4x the weight: MuJoCo's soft friction must not let the box creep out over 3 s."""
     world = _pinch(tmp_path, mass=0.2, grip=8.0, mu=0.5)
     _settle(world)
+    if hold_step:
+        _hold_step(world)
     assert _drop(world, 3.0) < 1e-3
 
 
-def test_a_centred_dual_box_grasp_survives_2cm_1hz_oscillation(tmp_path: Path) -> None:
+@pytest.mark.parametrize("hold_step", [False, True])
+def test_a_centred_dual_box_grasp_survives_2cm_1hz_oscillation(tmp_path: Path, hold_step: bool) -> None:
     world = _pinch(tmp_path, mass=0.3, grip=10.0, sides=("left", "right"), size=(0.04, 0.3, 0.04), floating=True)
     uav = UavMotion(T_world_hover=world.T_world_body0, amplitude=0.02, frequency=1.0, attitude_amplitude=0.01, seed=4)
-    h = world.model.opt.timestep
     _settle(world)
+    if hold_step:
+        _hold_step(world)
+    h = world.model.opt.timestep
     t0 = world.time
     T_tcp_object0 = [invert(world.frame_pose(f"{s}_tcp")) @ world.T_world_object() for s in ("left", "right")]
     hover = world.T_world_body0
@@ -219,9 +250,9 @@ def test_a_centred_dual_box_grasp_survives_2cm_1hz_oscillation(tmp_path: Path) -
     worst = tracking = turn = 0.0
     offsets = []
     for k in range(int(round(2.5 / h))):
-        T_target = target(world.time - t0)
         world.set_body_target(target(world.time - t0 + world.weld_lead))
         world.step()
+        T_target = target(world.time - t0)  # where the body should be now
         if k % 10 == 0:
             for s, T0 in zip(("left", "right"), T_tcp_object0):
                 T = invert(world.frame_pose(f"{s}_tcp")) @ world.T_world_object()
@@ -236,6 +267,29 @@ def test_a_centred_dual_box_grasp_survives_2cm_1hz_oscillation(tmp_path: Path) -
     drift = np.linalg.norm(np.mean(offsets[-one_period:], axis=0) - np.mean(offsets[-2 * one_period:-one_period], axis=0))
     assert drift < 1e-3
     assert tracking < 2e-3  # the body followed its trajectory through the weld
+
+
+def test_the_hold_step_is_coarse_only_while_every_fast_loop_is_saturated(tmp_path: Path) -> None:
+    """``hold_substeps``: 4 steps per tick (8.3 ms) while the pads squeeze a box at their bound;
+    the fine 9 with ``hold_timestep=None``; an open gripper's loop (ω = sqrt(kp/m) = 151 rad/s on the
+    rig) must keep ω h <= 1: 6 steps (5.6 ms); the weld's lead follows MuJoCo's 2 h floor."""
+    world = _pinch(tmp_path, mass=0.2, grip=8.0, floating=True)
+    _settle(world)
+    assert world.hold_substeps(TICK) == 4
+    world.set_timestep(TICK / 4)
+    assert world.weld_lead == pytest.approx(2 * 2 * TICK / 4)  # τ = max(8 ms, 2 h) = 16.7 ms
+    world.set_timestep(TICK / 9)
+    assert world.weld_lead == pytest.approx(2 * 0.008)
+    fine = _pinch(tmp_path, mass=0.2, grip=8.0, config=PhysicsConfig(hold_timestep=None))
+    _settle(fine)
+    assert fine.hold_substeps(TICK) == 9
+    # the gripper opened: its loop is not saturated, ω = sqrt(3200 N/m / 0.14 kg)
+    world.set_gripper("left", 0.07)
+    world.step(int(round(0.3 / world.model.opt.timestep)))
+    omega = np.sqrt(2 * 8.0 / 0.005 / 0.14)
+    assert world.hold_substeps(TICK) == int(np.ceil(omega * TICK)) == 6
+    with pytest.raises(ConfigError, match="hold_timestep"):
+        PhysicsConfig(hold_timestep=0.001)
 
 
 def test_fingers_closing_on_air_leave_the_object_on_its_support(tmp_path: Path) -> None:
@@ -259,6 +313,90 @@ def test_fingers_closing_on_air_leave_the_object_on_its_support(tmp_path: Path) 
         world.step()
     assert world.T_world_object()[2, 3] == pytest.approx(T_world_object[2, 3], abs=1e-3)
     assert world.contacts().support == pytest.approx(0.1 * G, rel=0.05)
+
+
+def test_the_contact_readout_matches_mujocos_per_contact_forces_summed_by_name() -> None:
+    """``contacts()`` against a brute-force sum of ``mj_contactForce`` over contacts classified by
+    their geoms' and bodies' names, at random arm poses with the body lowered onto the crawler."""
+    import mujoco
+
+    from graspkit.demo import ScenarioConfig, load_database, physics_world
+
+    robot = load_robot("aerial_dual_arm_4dof")
+    world = physics_world(robot, load_database("crawler"), ScenarioConfig(object_pose=(0.375, 0.025, -0.325, 0, 0, 6.02)))
+    m, d = world.model, world.data
+    pads = {f"link_{j}": (a, i) for a in robot.arm_names for i, j in enumerate(robot.arm(a).finger_joints)}
+    rng = np.random.default_rng(0)
+    seen: set[str] = set()
+    f6 = np.zeros(6)
+    for _ in range(60):
+        world.reset(robot.random_configuration(rng), T_world_body=make_transform(translation=[0, 0, rng.uniform(-0.3, 0.05)]))
+        want = {"support": 0.0, "robot_support": 0.0, "robot_object": 0.0}
+        finger: dict[tuple[str, int], float] = {}
+        largest = 0.0
+        for k in range(d.ncon):
+            mujoco.mj_contactForce(m, d, k, f6)
+            largest = max(largest, float(np.linalg.norm(f6[:3])))
+            names = sorted(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g).split("_")[0] for g in d.contact.geom[k])
+            if names == ["object", "support"]:
+                want["support"] += f6[0]
+            elif names == ["robot", "support"]:
+                want["robot_support"] += f6[0]
+            else:
+                assert names == ["object", "robot"]
+                robot_geom = next(g for g in d.contact.geom[k] if m.geom_contype[g] == 1)
+                body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[robot_geom])
+                if body in pads:
+                    finger[pads[body]] = finger.get(pads[body], 0.0) + f6[0]
+                else:
+                    want["robot_object"] += f6[0]
+        got = world.contacts()
+        for key, value in want.items():
+            assert getattr(got, key) == pytest.approx(value, rel=1e-9, abs=1e-9)
+            seen |= {key} if value > 0 else set()
+        assert got.finger.keys() == {k for k, v in finger.items() if v > 0}
+        for key, value in finger.items():
+            assert got.finger.get(key, 0.0) == pytest.approx(value, rel=1e-9, abs=1e-9)
+        seen |= {"finger"} if finger else set()
+        assert got.max_force == pytest.approx(largest, rel=1e-9, abs=1e-9)
+    assert seen == {"support", "robot_support", "robot_object", "finger"}  # every bin was exercised
+
+
+def test_stepping_along_targets_is_setting_each_target_then_stepping(tmp_path: Path) -> None:
+    uav = UavMotion(amplitude=0.02, frequency=1.0, attitude_amplitude=0.01, seed=2)
+    worlds = [_pinch(tmp_path, mass=0.2, grip=8.0, floating=True) for _ in range(2)]
+    h = worlds[0].model.opt.timestep
+    for tick in range(20):
+        targets = np.asarray(uav.T_world_body(h * np.arange(9 * tick + 1, 9 * tick + 10))) @ worlds[0].T_world_body0
+        worlds[0].step_along(targets)
+        for T in targets:
+            worlds[1].set_body_target(T)
+            worlds[1].step()
+    np.testing.assert_array_equal(worlds[0].data.qpos, worlds[1].data.qpos)
+    np.testing.assert_array_equal(worlds[0].data.mocap_quat, worlds[1].data.mocap_quat)
+    assert worlds[0].time == pytest.approx(180 * h, rel=1e-12)
+
+
+def test_poses_read_after_stepping_belong_to_the_joints_read_with_them() -> None:
+    """After ``step``/``step_along`` the TCP site, the body and Pinocchio's FK of ``q()`` agree,
+    while the arms swing at several rad/s (MuJoCo's own poses would lag one step behind)."""
+    robot = load_robot("aerial_dual_arm_4dof")
+    world = PhysicsWorld(robot, None, T_world_body=make_transform(translation=[0.0, 0.0, 1.0]))
+    rng = np.random.default_rng(5)
+    for k in range(6):
+        world.set_arm_command(robot.random_configuration(rng))
+        T = world.T_world_body()
+        T[:3, 3] += [0.01, 0.0, 0.01]
+        if k % 2:
+            world.step_along(np.repeat(T[None], 9, axis=0))
+        else:
+            world.set_body_target(T)
+            world.step(9)
+        assert np.abs(world.dq()).max() > 1.0  # the arms are moving
+        for arm in robot.arm_names:
+            tcp = robot.arm(arm).tcp_frame
+            np.testing.assert_allclose(world.frame_pose(tcp), world.T_world_body() @ robot.frame_pose(tcp, world.q()),
+                                       atol=1e-9)  # fmt: skip
 
 
 def test_only_the_world_module_imports_mujoco() -> None:

@@ -36,6 +36,7 @@ finger of :mod:`graspkit.quality`. Solver settings are :class:`PhysicsConfig`'s 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import mujoco
@@ -52,6 +53,9 @@ from graspkit.typed import FloatArray, Transform
 _ROBOT, _OBJECT, _SUPPORT = 1, 2, 4
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 _UAV_TARGET = "uav_target"
+#: a position loop counts as saturated when its proportional force exceeds its bound this many
+#: times: to switch to the hold's coarse step, and to stay on it (``hold_substeps``)
+_HOLD_ENTER, _HOLD_STAY = 1.2, 1.0
 _OBJECT_BODY = "object"
 
 
@@ -333,6 +337,7 @@ class PhysicsWorld:
 
     def _index(self) -> None:
         m, robot = self.model, self.robot
+        self._sites: dict[str, int] = {}
         self._qadr = np.empty(robot.nq, dtype=np.int64)
         self._dadr = np.empty(robot.nq, dtype=np.int64)
         for name in robot.joint_names:
@@ -349,6 +354,25 @@ class PhysicsWorld:
         self._grip_act = {a: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"gripper_{a}") for a in robot.arm_names}
         # an actuator's control input (the position reference) sits at its ctrladr
         self._arm_act_a = np.asarray(m.actuator_ctrladr[self._arm_act], dtype=np.int64)
+        # the position loops (for hold_substeps): actuator, joint qpos address, kp, force bound and
+        # the inertia its gain was built for (a gripper: its coupled fingers and drives)
+        loops: list[tuple[int, int, float, float, float]] = []
+        for a in range(m.nu):
+            jnt = int(m.actuator_trnid[a, 0])
+            kp = -float(m.actuator_biasprm[a, 1])  # a PID actuator's bias is -kp q - kv qdot
+            dofs = [int(m.jnt_dofadr[jnt])]
+            for arm, g in self._grip_act.items():
+                if g == a:
+                    dofs = [int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f)])
+                            for f in robot.arm(arm).finger_joints]  # fmt: skip
+            loops.append((a, int(m.jnt_qposadr[jnt]), kp, float(m.actuator_forcerange[a, 1]),
+                          float(np.sum(m.dof_M0[dofs]))))  # fmt: skip
+        self._pos_act = np.array([x[0] for x in loops], dtype=np.int64)
+        self._pos_qadr = np.array([x[1] for x in loops], dtype=np.int64)
+        self._pos_kp = np.array([x[2] for x in loops], dtype=float)
+        self._pos_force = np.array([x[3] for x in loops], dtype=float)
+        self._pos_inertia = np.array([x[4] for x in loops], dtype=float)
+        self._contact_timeconst = float(np.min(m.geom_solref[:, 0])) if m.ngeom else np.inf
         self._arm_q_a = np.asarray(self._arm_q, dtype=np.int64)
         self.root_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot_root")
         self.object_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, _OBJECT_BODY)
@@ -360,9 +384,21 @@ class PhysicsWorld:
             for i, name in enumerate(robot.arm(arm).finger_joints):
                 self._finger_slot[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"link_{name}")] = len(self._finger_keys)
                 self._finger_keys.append((arm, i))
-        self._geom_kind = np.zeros(m.ngeom, dtype=np.int64)
-        for g in range(m.ngeom):
-            self._geom_kind[g] = int(m.geom_contype[g])
+        self._geom_kind = np.asarray(m.geom_contype, dtype=np.int64).copy()
+        # the contact readout sums normal forces into bins: 0 object–support, 1 robot–support,
+        # 2 robot–object other than a pad, 3 + slot a finger pad on the object. A geom's code is
+        # 0 support, 1 object, 2 robot, 3 + slot a pad; a contact's bin is ``_contact_bin[code1, code2]``
+        n_pads = len(self._finger_keys)
+        pad = self._finger_slot[np.asarray(m.geom_bodyid)]
+        code = np.where(self._geom_kind == _SUPPORT, 0, np.where(self._geom_kind == _OBJECT, 1, 2))
+        code = np.where((code == 2) & (pad >= 0), 3 + pad, code)
+        size = 3 + n_pads
+        table = np.zeros((size, size), dtype=np.int64)
+        for c in range(2, size):  # robot and pads: on the support, on the object
+            table[c, 0] = table[0, c] = 1
+            table[c, 1] = table[1, c] = c
+        self._contact_code = code.astype(np.int64)
+        self._contact_bin = table
 
     # --- state ----------------------------------------------------------------------------------------
 
@@ -416,7 +452,10 @@ class PhysicsWorld:
     def weld_lead(self) -> float:
         """How far the weld lags its target [s] (a critically damped constraint lags ``2 τ``):
         a caller that knows the trajectory sets the target this far ahead."""
-        return 2.0 * self.config.weld_timeconst if self.floating else 0.0
+        # MuJoCo stiffens no constraint beyond two steps (its refsafe): at a coarse hold step
+        # the weld's time constant is 2 h
+        tau = max(self.config.weld_timeconst, 2.0 * float(self.model.opt.timestep))
+        return 2.0 * tau if self.floating else 0.0
 
     def set_body_target(self, T_world_body: Transform) -> None:
         """Move the UAV's mocap target (floating robots; ignored for a fixed base)."""
@@ -426,14 +465,78 @@ class PhysicsWorld:
         self.data.mocap_quat[self._mocap] = _wxyz(T_world_body[:3, :3])
 
     def set_timestep(self, timestep: float) -> None:
-        """Change the physics step [s] (at most the configured one; the episode fits it to its tick)."""
-        if not (np.isfinite(timestep) and 0 < timestep <= self.config.timestep + 1e-12):
-            raise ConfigError("timestep", f"must be in (0, {self.config.timestep}] s, got {timestep}")
+        """Change the physics step [s]: at most the configured one (the episode fits it to its
+        tick), or at most ``hold_timestep`` (a step :meth:`hold_substeps` chose)."""
+        cap = max(self.config.timestep, self.config.hold_timestep or 0.0)
+        if not (np.isfinite(timestep) and 0 < timestep <= cap + 1e-12):
+            raise ConfigError("timestep", f"must be in (0, {cap}] s, got {timestep}")
         self.model.opt.timestep = float(timestep)
 
+    def hold_substeps(self, dt: float) -> int:
+        """Physics steps per control tick ``dt`` [s] for the state now, once the grippers hold.
+
+        The fewest steps, not coarser than ``hold_timestep`` nor finer than ``timestep``, such that
+        every position loop (arm servos, grippers) is either stable at the step, ``ω h <= 1`` with
+        ``ω = sqrt(kp / m)`` on its joint's inertia (the rule the gripper gain is built with), or
+        saturated: its proportional force above its force bound (by 20 % to switch to the coarse
+        step, at all to keep it), so the actuator applies its bound and its gain does not act (a
+        gripper squeezing the object); and every contact's time constant spans at least two steps.
+        A loop that leaves saturation (a finger slipping shut) brings the fine step back at the
+        next call. The weld and the end stops are then as stiff as MuJoCo allows at that step
+        (``2 h``; ``weld_lead`` follows).
+        """
+        cfg = self.config
+        fine = max(1, int(np.ceil(dt / cfg.timestep - 1e-9)))
+        if cfg.hold_timestep is None:
+            return fine
+        m, d = self.model, self.data
+        act = self._pos_act
+        error = d.act[m.actuator_actadr[act]] - d.qpos[self._pos_qadr]
+        fine_h = dt / fine
+        margin = _HOLD_STAY if m.opt.timestep > fine_h * (1 + 1e-9) else _HOLD_ENTER
+        saturated = self._pos_kp * np.abs(error) >= margin * self._pos_force
+        omega = np.sqrt(self._pos_kp / self._pos_inertia)[~saturated]
+        coarse = max(1, int(np.ceil(dt / cfg.hold_timestep - 1e-9)))
+        for n in range(coarse, fine):
+            h = dt / n
+            if np.all(omega * h <= 1.0) and self._contact_timeconst >= 2.0 * h:
+                return n
+        return fine
+
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps."""
+        """Advance ``n`` physics steps; the poses read afterwards are those of the new state."""
         mujoco.mj_step(self.model, self.data, nstep=int(n))
+        self._kinematics()
+
+    def _kinematics(self) -> None:
+        # mj_step computes the poses (xpos, sites) of the state it starts from, then integrates:
+        # without this the body, object and TCP poses would lag the joints by one physics step
+        # (3.7 ms: up to 0.5 mm of the oscillating body, a few mm of a moving arm)
+        mujoco.mj_kinematics(self.model, self.data)
+
+    def step_along(self, T_world_targets: Any) -> None:
+        """One physics step per pose of ``T_world_targets`` ``(n, 4, 4)``, the UAV's mocap target
+        moved to that pose before its step (a fixed base: ``n`` plain steps).
+
+        The same steps as ``set_body_target`` then ``step()`` per pose, without their per-call
+        overhead (the episode's inner loop: 9 steps per servo tick).
+        """
+        T = np.asarray(T_world_targets, dtype=float)
+        m, d, k = self.model, self.data, self._mocap
+        if k < 0:
+            self.step(len(T))
+            return
+        pos = T[:, :3, 3]
+        R = np.ascontiguousarray(T[:, :3, :3]).reshape(len(T), 9)
+        quat = np.empty((len(T), 4))
+        for i in range(len(T)):
+            mujoco.mju_mat2Quat(quat[i], R[i])
+        mocap_pos, mocap_quat = d.mocap_pos, d.mocap_quat
+        for i in range(len(T)):
+            mocap_pos[k] = pos[i]
+            mocap_quat[k] = quat[i]
+            mujoco.mj_step(m, d)
+        self._kinematics()
 
     @property
     def time(self) -> float:
@@ -450,11 +553,21 @@ class PhysicsWorld:
 
     def frame_pose(self, name: str) -> Transform:
         """World pose of an arm's TCP or base frame (a site of the model)."""
-        sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, f"frame_{name}")
-        if sid < 0:
-            raise ConfigError("frame", f"{name!r} is not an arm TCP or base frame of {self.robot.name}")
+        return self.frame_poses((name,))[0]
+
+    def frame_poses(self, names: Sequence[str]) -> Transform:
+        """World poses ``(n, 4, 4)`` of arms' TCP or base frames (sites of the model)."""
+        sids = []
+        for name in names:
+            sid = self._sites.get(name)
+            if sid is None:
+                sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, f"frame_{name}")
+                if sid < 0:
+                    raise ConfigError("frame", f"{name!r} is not an arm TCP or base frame of {self.robot.name}")
+                self._sites[name] = sid
+            sids.append(sid)
         d = self.data
-        return make_transform(np.asarray(d.site_xmat[sid]).reshape(3, 3), np.asarray(d.site_xpos[sid]))
+        return make_transform(d.site_xmat[sids].reshape(-1, 3, 3), d.site_xpos[sids])
 
     def body_pose(self, joint: str) -> Transform:
         """World pose of the body moved by the Pinocchio joint ``joint`` (its joint frame)."""
@@ -500,36 +613,31 @@ class PhysicsWorld:
         if n == 0:
             return Contacts(finger={}, support=0.0, robot_support=0.0, robot_object=0.0, max_force=0.0)
         c = d.contact
-        g1, g2 = np.asarray(c.geom1[:n]), np.asarray(c.geom2[:n])
-        adr = np.asarray(c.efc_address[:n])
+        geom = c.geom
         if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC:
-            # an elliptic contact's rows are its normal force then its tangential forces
-            f = np.asarray(d.efc_force)
+            # an elliptic contact's rows are its normal force then its tangential forces (every
+            # contact here has condim >= 3); a contact outside the constraint set has no rows
+            adr = c.efc_address
+            f = d.efc_force
             ok = adr >= 0
-            a = np.where(ok, adr, 0)
-            fn = np.where(ok, f[a], 0.0)
-            tangential = np.where(ok & (np.asarray(c.dim[:n]) >= 3), np.hypot(f[np.minimum(a + 1, len(f) - 1)],
-                                  f[np.minimum(a + 2, len(f) - 1)]), 0.0)  # fmt: skip
-            total = np.hypot(fn, tangential)
+            if ok.all():
+                fn, t1, t2 = f[adr], f[adr + 1], f[adr + 2]
+            else:
+                a = np.where(ok, adr, 0)
+                fn, t1, t2 = (np.where(ok, f[a + i], 0.0) for i in range(3))
+            total = np.sqrt(fn * fn + t1 * t1 + t2 * t2)
         else:
             f6 = np.zeros(6)
             fn, total = np.zeros(n), np.zeros(n)
             for i in range(n):
                 mujoco.mj_contactForce(m, d, i, f6)
                 fn[i], total[i] = abs(f6[0]), np.linalg.norm(f6[:3])
-        k1, k2 = self._geom_kind[g1], self._geom_kind[g2]
-        kinds = k1 | k2
-        support = float(fn[kinds == _OBJECT | _SUPPORT].sum())
-        robot_support = float(fn[kinds == _ROBOT | _SUPPORT].sum())
-        with_object = kinds == _ROBOT | _OBJECT
-        other = np.where(k1 == _OBJECT, m.geom_bodyid[g2], m.geom_bodyid[g1])
-        slot = self._finger_slot[other]
-        pads = with_object & (slot >= 0)
-        sums = np.bincount(slot[pads], weights=fn[pads], minlength=len(self._finger_keys))
-        finger = {key: float(sums[i]) for i, key in enumerate(self._finger_keys) if sums[i] > 0}
-        robot_object = float(fn[with_object & (slot < 0)].sum())
-        return Contacts(finger=finger, support=support, robot_support=robot_support,
-                        robot_object=robot_object, max_force=float(total.max()))  # fmt: skip
+        code = self._contact_code
+        bins = self._contact_bin[code[geom[:, 0]], code[geom[:, 1]]]
+        sums = np.bincount(bins, weights=fn, minlength=len(self._contact_bin)).tolist()
+        finger = {key: sums[3 + i] for i, key in enumerate(self._finger_keys) if sums[3 + i] > 0}
+        return Contacts(finger=finger, support=sums[0], robot_support=sums[1], robot_object=sums[2],
+                        max_force=float(total.max()))  # fmt: skip
 
 
 def quaternion_pose(quat_wxyz: Any, pos: Any) -> Transform:
