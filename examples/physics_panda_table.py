@@ -29,9 +29,10 @@ def main(episodes: int = 2) -> None:
     table = Support("table", (SupportShape("box", make_transform(translation=[0.0, 0.0, -0.045]),
                                            (0.6, 0.8, 0.04)),))  # fmt: skip
     scenario = ScenarioConfig(object_pose=pose, oscillation=0.0, attitude=0.0, noise=0.002)
-    # the planner does not know the table: keep the top grasps (approach axis pointing down), the
-    # ones a table leaves free
-    plan = plan_grasps(robot, db, scenario.T_body_object, robot.home)
+    # the planner checks the arm and the open gripper against the table (a ground plane under the box
+    # would cut through the Panda's base, which stands below it); keep the top grasps (approach axis
+    # pointing down)
+    plan = plan_grasps(robot, db, scenario.T_body_object, robot.home, support=table)
     plan = replace(plan, grasps=tuple(g for g in plan.grasps if g.arms["arm"].T_body_tcp[2, 2] < -0.7))
     print(f"{robot!r}: {len(plan.grasps)} planned top grasps of the box")
 
