@@ -42,7 +42,7 @@ from graspkit.physics.world import PhysicsWorld
 from graspkit.robot import Robot
 from graspkit.servo import GraspTarget, Phase, ServoConfig, ServoState, servo_step
 from graspkit.simulator import Episode, PoseFilter, SimConfig, grasp_success
-from graspkit.transforms import invert, log_so3
+from graspkit.transforms import invert, log_so3, twist_between
 from graspkit.typed import FloatArray, Transform
 
 _PLANNER_SERVOING = ("approaching", "grasping")
@@ -207,15 +207,6 @@ class PhysicsSimulationResult:
         }
 
 
-def _state(mission: Any, machine: str) -> str:
-    return str(mission.states[machine])
-
-
-def _twist(T0: Transform, T1: Transform, dt: float) -> FloatArray:
-    w = log_so3(T1[:3, :3] @ T0[:3, :3].T) / dt
-    return np.concatenate([(T1[:3, 3] - T0[:3, 3]) / dt, w])
-
-
 def _at(odometry: list[tuple[float, Transform]], stamp: float) -> Transform:
     """The recorded body pose of the tick nearest ``stamp`` (estimates are captured on ticks)."""
     times = np.array([t for t, _ in odometry])
@@ -367,7 +358,7 @@ def run_physics_episode(
         elif config.sim.odometry:
             T_wo_hat, _ = pose_filter.at(t)
             estimate = invert(T_wb) @ T_wo_hat
-            twist = _twist(invert(T_wb_prev) @ T_wo_hat, estimate, dt)
+            twist = twist_between(invert(T_wb_prev) @ T_wo_hat, estimate, dt)
         else:
             estimate, twist = pose_filter.at(t)
         T_wb_prev = T_wb
@@ -404,7 +395,7 @@ def run_physics_episode(
                     if result is not None and result.event is not None:
                         mission.emit("unreachable", t)
             grasp = monitor.current if monitor is not None else target
-            active = near and (_state(mission, "planner") in _PLANNER_SERVOING or state.phase in (Phase.CLOSE, Phase.HOLD))
+            active = near and (str(mission.states["planner"]) in _PLANNER_SERVOING or state.phase in (Phase.CLOSE, Phase.HOLD))
             use_scene = grasp_scene if state.phase in (Phase.CLOSE_IN, Phase.CLOSE) and grasp_scene is not None else scene
             before = state.phase
             state = state.sensed(q, closure=closure, t=t)
